@@ -1,0 +1,250 @@
+"""Typed run configurations and the paper's per-dataset presets.
+
+A :class:`RunConfig` holds everything one training run needs (dataset, model, optimisation, the
+two DeFog stages, evaluation). Presets are named ``<env>-<level>`` (the paper's Appendix B
+table, full-size model) and ``<env>-<level>-small`` (same drop rates and target, a model and
+step budget sized for 2 CPU cores). Every field can be overridden, e.g. from the CLI with
+``--set steps=2000`` or ``--steps 2000``.
+
+Examples:
+    >>> from torchrl_defog.configs import get_preset
+    >>> cfg = get_preset("hopper-medium-small", steps=100)
+    >>> cfg.target_return, cfg.drop_rate, cfg.finetune_drop_rate, cfg.steps
+    (4000.0, 0.5, 0.8, 100)
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field, fields
+from typing import Any, Dict, List, Optional, Tuple
+
+from .drop import check_rate
+
+__all__ = ["RunConfig", "PRESETS", "get_preset", "list_presets", "ENV_TARGETS"]
+
+METHODS = ("defog", "dt")
+HEADS = ("gaussian", "deterministic")
+
+
+@dataclass
+class RunConfig:
+    """One DeFog (or baseline) training run.
+
+    Attributes are grouped as in the paper's Appendix B; the defaults are the ``small`` preset
+    for Hopper medium.
+    """
+
+    # -- data ---------------------------------------------------------------------------------
+    env: str = "hopper"
+    """Environment short name (hopper, halfcheetah, walker2d)."""
+    level: str = "medium"
+    """Dataset level (expert, medium, medium-replay, random)."""
+    dataset: Optional[str] = None
+    """Minari dataset id or path; None means ``defog/<env>/<level>-v0`` under the Minari root."""
+    dataset_root: Optional[str] = None
+    """Directory holding Minari datasets (defaults to MINARI_DATASETS_PATH / ~/.minari)."""
+
+    # -- method -------------------------------------------------------------------------------
+    method: str = "defog"
+    """``defog`` (train-time dropping + drop-span embedding + freeze-trunk) or ``dt`` (vanilla)."""
+    seed: int = 0
+    """One seed fixes data masks, model init and evaluation drops."""
+
+    # -- model --------------------------------------------------------------------------------
+    hidden: int = 64
+    n_layer: int = 2
+    n_head: int = 1
+    context_len: int = 20
+    dropout: float = 0.1
+    head: str = "gaussian"
+    """``gaussian`` (ODT-style, the paper) or ``deterministic`` (tanh + MSE, the authors' code)."""
+    max_drop_span: int = 64
+    """Size of the drop-span embedding table; longer spans are clamped to it."""
+    timestep_embedding: bool = False
+    """Add a timestep embedding to all tokens (the authors' code does; ODT/paper omit it)."""
+    max_timestep: int = 1024
+    rtg_scale: float = 1000.0
+    """Return-to-go is divided by this at the model input."""
+
+    # -- optimisation -------------------------------------------------------------------------
+    batch_size: int = 32
+    lr: float = 1e-4
+    weight_decay: float = 1e-3
+    warmup_steps: int = 300
+    grad_clip: float = 0.25
+    steps: int = 3000
+    """Main-stage gradient steps."""
+
+    # -- train-time dropping ------------------------------------------------------------------
+    drop_rate: float = 0.5
+    """Main-stage train-time drop rate (ignored for method=dt)."""
+    update_interval: int = 100
+    """Re-draw the dataset drop mask every this many sampled batches (paper: 100)."""
+    length_weighted: bool = True
+    """Draw trajectories in proportion to their length (authors' choice)."""
+
+    # -- freeze-trunk stage -------------------------------------------------------------------
+    finetune_steps: int = 600
+    """Freeze-trunk gradient steps (0 disables the stage). Paper: one fifth of the main stage."""
+    finetune_drop_rate: float = 0.8
+    finetune_train: Tuple[str, ...] = ("drop_span", "action_head")
+    """What stays trainable in the freeze-trunk stage (paper Appendix C.3 variants)."""
+
+    # -- evaluation ---------------------------------------------------------------------------
+    target_return: float = 4000.0
+    eval_drop_rates: Tuple[float, ...] = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+    eval_episodes: int = 5
+    eval_max_steps: int = 1000
+    eval_every: int = 0
+    """Evaluate (undropped) every this many steps during training; 0 = only at the end."""
+
+    # -- bookkeeping --------------------------------------------------------------------------
+    log_every: int = 50
+    checkpoint_every: int = 500
+    logger: str = "csv"
+    """TorchRL logger backend: csv, tensorboard, wandb or none."""
+    num_threads: int = 0
+    """torch intra-op threads (0 = torch default)."""
+
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self) -> "RunConfig":
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+        if self.head not in HEADS:
+            raise ValueError(f"head must be one of {HEADS}, got {self.head!r}")
+        check_rate(self.drop_rate, "drop_rate")
+        check_rate(self.finetune_drop_rate, "finetune_drop_rate")
+        for r in self.eval_drop_rates:
+            check_rate(r, "eval_drop_rates")
+        for name in ("hidden", "n_layer", "n_head", "context_len", "batch_size", "max_drop_span",
+                     "update_interval", "eval_episodes", "eval_max_steps", "max_timestep"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        for name in ("steps", "finetune_steps", "warmup_steps", "eval_every", "log_every", "checkpoint_every"):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if self.hidden % self.n_head:
+            raise ValueError(f"hidden ({self.hidden}) must be divisible by n_head ({self.n_head})")
+        if not self.target_return > 0:
+            raise ValueError(
+                f"target_return must be positive (a return to reach), got {self.target_return!r}"
+            )
+        if self.rtg_scale <= 0:
+            raise ValueError(f"rtg_scale must be > 0, got {self.rtg_scale!r}")
+        return self
+
+    # -- (de)serialisation --------------------------------------------------------------------
+    def to_dict(self) -> Dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: Dict[str, Any]) -> "RunConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"unknown RunConfig field(s) {unknown}; known fields: {sorted(known)}")
+        kwargs = {}
+        for f in fields(cls):
+            if f.name in d:
+                v = d[f.name]
+                kwargs[f.name] = tuple(v) if isinstance(v, list) else v
+        return cls(**kwargs)
+
+    def replace(self, **overrides) -> "RunConfig":
+        return RunConfig.from_dict({**self.to_dict(), **overrides})
+
+    @property
+    def dataset_id(self) -> str:
+        return self.dataset or f"defog/{self.env}/{self.level}-v0"
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+
+def parse_override(cfg_cls, name: str, text: str):
+    """Parse ``text`` into the type of field ``name`` of ``cfg_cls`` (for ``--set name=value``)."""
+    by_name = {f.name: f for f in fields(cfg_cls)}
+    if name not in by_name:
+        raise ValueError(f"unknown config field {name!r}; known fields: {sorted(by_name)}")
+    default = getattr(cfg_cls(), name)
+    if isinstance(default, bool):
+        low = text.strip().lower()
+        if low in ("1", "true", "yes", "on"):
+            return True
+        if low in ("0", "false", "no", "off"):
+            return False
+        raise ValueError(f"{name} expects a boolean, got {text!r}")
+    if isinstance(default, tuple):
+        items = [t for t in text.replace(" ", "").split(",") if t]
+        if default and isinstance(default[0], float):
+            return tuple(float(t) for t in items)
+        return tuple(items)
+    if default is None:
+        return None if text.lower() in ("none", "") else text
+    try:
+        return type(default)(text)
+    except ValueError:
+        raise ValueError(f"{name} expects {type(default).__name__}, got {text!r}") from None
+
+
+# -- presets ---------------------------------------------------------------------------------
+# Paper, Appendix B: target return, training drop rate, finetuning drop rate per dataset.
+_PAPER_TABLE = {
+    ("halfcheetah", "expert"): (12000.0, 0.5, 0.5),
+    ("halfcheetah", "medium"): (12000.0, 0.8, 0.8),
+    ("halfcheetah", "medium-replay"): (12000.0, 0.8, 0.8),
+    ("hopper", "expert"): (4000.0, 0.9, 0.9),
+    ("hopper", "medium"): (4000.0, 0.5, 0.8),
+    ("hopper", "medium-replay"): (4000.0, 0.8, 0.8),
+    ("walker2d", "expert"): (5000.0, 0.9, 0.9),
+    ("walker2d", "medium"): (5000.0, 0.8, 0.8),
+    ("walker2d", "medium-replay"): (5000.0, 0.8, 0.8),
+}
+ENV_TARGETS = {"hopper": 4000.0, "halfcheetah": 12000.0, "walker2d": 5000.0}
+
+# Paper, Appendix B common parameters (MuJoCo).
+_PAPER_COMMON = dict(
+    hidden=512, n_layer=4, n_head=4, context_len=20, dropout=0.1, lr=1e-4, weight_decay=1e-3,
+    batch_size=256, steps=100_000, finetune_steps=20_000, warmup_steps=10_000, update_interval=100,
+    grad_clip=0.25, max_drop_span=1000, eval_episodes=10, eval_every=10_000, checkpoint_every=5_000,
+    log_every=100,
+)
+# Sized for 2 CPU cores: ~25 ms per training step, a few minutes per run.
+_SMALL_COMMON = dict(
+    hidden=64, n_layer=2, n_head=1, context_len=20, dropout=0.1, lr=1e-3, weight_decay=1e-3,
+    batch_size=32, steps=3000, finetune_steps=600, warmup_steps=300, update_interval=100,
+    grad_clip=0.25, max_drop_span=64, eval_episodes=5,
+)
+
+
+def _build_presets() -> Dict[str, RunConfig]:
+    out = {}
+    for (env, level), (target, rate, ft_rate) in _PAPER_TABLE.items():
+        base = dict(env=env, level=level, target_return=target, drop_rate=rate, finetune_drop_rate=ft_rate)
+        out[f"{env}-{level}"] = RunConfig(**base, **_PAPER_COMMON)
+        out[f"{env}-{level}-small"] = RunConfig(**base, **_SMALL_COMMON)
+    # a tiny preset for tests / smoke runs
+    out["tiny"] = RunConfig(
+        env="hopper", level="medium", hidden=16, n_layer=1, n_head=1, context_len=5, batch_size=8,
+        steps=20, finetune_steps=10, warmup_steps=5, update_interval=5, max_drop_span=16,
+        eval_episodes=2, eval_drop_rates=(0.0, 0.8), eval_max_steps=50, log_every=5,
+        checkpoint_every=10, target_return=4000.0, drop_rate=0.5, finetune_drop_rate=0.8,
+    )
+    return out
+
+
+PRESETS: Dict[str, RunConfig] = _build_presets()
+
+
+def list_presets() -> List[str]:
+    return sorted(PRESETS)
+
+
+def get_preset(name: str, **overrides) -> RunConfig:
+    """A copy of preset ``name`` with ``overrides`` applied (validated)."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; available: {', '.join(list_presets())}")
+    return PRESETS[name].replace(**overrides)

@@ -1,0 +1,321 @@
+"""Return versus test drop rate: the paper's evaluation (Figure 3), batched and unbiased.
+
+All (drop condition, episode) pairs run as ONE batched TorchRL env (gymnasium's in-process
+``SyncVectorEnv`` wrapped by TorchRL's ``GymWrapper``, autoreset disabled so TorchRL handles
+partial resets), with :class:`~torchrl_defog.envs.FrameDropTransform` giving every sub-env its
+own drop rate and its own drop stream. Unlike the authors' evaluation:
+
+- every sub-env draws its own drops (the authors' parallel episodes drop together);
+- streams are keyed by (seed, drop condition, episode), so they are not nested across rates and
+  an episode's result does not depend on what else is in the batch;
+- each episode is counted exactly once, to its own end (no ``break_when_any_done`` bias).
+
+Episode ``e`` starts from the same initial state (env seed ``seed + e``) under every drop
+condition, so curves compare like with like.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import zlib
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable, Dict, List, Optional, Sequence, Union
+
+import torch
+
+from ..drop import DropProcess, as_drop_process
+
+__all__ = ["evaluate_drop_rates", "DropRateSweep", "make_eval_env", "condition_key"]
+
+DEFAULT_DROP_RATES = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+
+
+def condition_key(process: DropProcess) -> int:
+    """A stable integer naming a drop condition (for drop-stream ids)."""
+    return zlib.crc32(repr(process).encode()) & 0x7FFFFFFF
+
+
+def _label(process: DropProcess) -> str:
+    from ..drop import BernoulliDrop
+
+    if isinstance(process, BernoulliDrop):
+        return f"{process.p:g}"
+    return repr(process)
+
+
+@dataclass
+class DropRateSweep:
+    """Per-episode results of a sweep, with summaries per drop condition."""
+
+    env: str
+    agent: str
+    seed: int
+    target_return: float
+    episodes: List[dict] = field(default_factory=list)
+    ref_min_score: Optional[float] = None
+    ref_max_score: Optional[float] = None
+
+    def normalise(self, ret: float) -> float:
+        if self.ref_min_score is None or self.ref_max_score is None:
+            return math.nan
+        return 100.0 * (ret - self.ref_min_score) / (self.ref_max_score - self.ref_min_score)
+
+    def summary(self) -> List[dict]:
+        rows = []
+        conditions = []
+        for ep in self.episodes:
+            if ep["condition"] not in conditions:
+                conditions.append(ep["condition"])
+        for cond in conditions:
+            eps = [e for e in self.episodes if e["condition"] == cond]
+            rets = torch.tensor([e["return"] for e in eps], dtype=torch.float64)
+            n = rets.numel()
+            std = float(rets.std(unbiased=True)) if n > 1 else 0.0
+            mean = float(rets.mean())
+            rows.append({
+                "agent": self.agent,
+                "env": self.env,
+                "condition": cond,
+                "drop_rate": eps[0]["drop_rate"],
+                "episodes": n,
+                "return_mean": mean,
+                "return_std": std,
+                "return_sem": std / math.sqrt(n) if n > 1 else 0.0,
+                "normalized_mean": self.normalise(mean),
+                "normalized_sem": (100.0 * std / math.sqrt(n) / (self.ref_max_score - self.ref_min_score))
+                if (n > 1 and self.ref_max_score is not None) else math.nan,
+                "length_mean": float(sum(e["length"] for e in eps) / n),
+            })
+        return rows
+
+    # -- output ---------------------------------------------------------------------------
+    def to_json(self, path: Union[str, Path]) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({**asdict(self), "summary": self.summary()}, indent=2))
+        return path
+
+    def to_csv(self, path: Union[str, Path]) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        rows = self.summary()
+        with path.open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+        return path
+
+    @classmethod
+    def from_json(cls, path: Union[str, Path]) -> "DropRateSweep":
+        d = json.loads(Path(path).read_text())
+        d.pop("summary", None)
+        return cls(**d)
+
+
+def make_eval_env(
+    env_id: str,
+    env_seeds: Sequence[int],
+    *,
+    processes: Sequence[DropProcess],
+    stream_ids: Sequence[int],
+    target_return: float,
+    seed: int,
+    max_steps: int = 1000,
+    hold_keys=("observation", "return_to_go"),
+):
+    """The evaluation pipeline: N gymnasium envs (one per episode) as one TorchRL batched env.
+
+    ``GymWrapper(SyncVectorEnv)`` -> ``DoubleToFloat`` -> ``StepCounter`` -> ``InitTracker`` ->
+    ``TargetReturn(target, mode="reduce")`` -> ``FrameDropTransform`` (holds observation and
+    return-to-go; one rate and one stream per sub-env).
+    """
+    import gymnasium as gym
+    from torchrl.envs import Compose, DoubleToFloat, InitTracker, StepCounter, TargetReturn, TransformedEnv
+    from torchrl.envs.libs.gym import GymWrapper
+
+    from ..envs import FrameDropTransform
+
+    n = len(env_seeds)
+    if not (len(processes) == len(stream_ids) == n):
+        raise ValueError(
+            f"env_seeds ({n}), processes ({len(processes)}) and stream_ids ({len(stream_ids)}) must have one entry per sub-env"
+        )
+    vec = gym.vector.SyncVectorEnv(
+        [lambda: gym.make(env_id) for _ in range(n)],
+        autoreset_mode=gym.vector.AutoresetMode.DISABLED,
+    )
+    # Seed every sub-env once with its own episode seed; later partial resets continue that
+    # sub-env's own RNG, so nothing depends on the sub-env's position in the batch.
+    vec.reset(seed=[int(s) for s in env_seeds])
+    base = GymWrapper(vec)
+    drop_rates, procs = _split_processes(processes)
+    return TransformedEnv(
+        base,
+        Compose(
+            DoubleToFloat(),
+            StepCounter(max_steps=max_steps),
+            InitTracker(),
+            TargetReturn(target_return, mode="reduce"),
+            FrameDropTransform(
+                drop_rate=drop_rates,
+                process=procs,
+                in_keys=list(hold_keys),
+                stream_ids=torch.as_tensor(list(stream_ids), dtype=torch.int64),
+                seed=seed,
+            ),
+        ),
+    )
+
+
+def _split_processes(processes):
+    from ..drop import BernoulliDrop
+
+    if all(isinstance(p, BernoulliDrop) for p in processes):
+        return torch.tensor([p.p for p in processes], dtype=torch.float32), None
+    if len({repr(p) for p in processes}) == 1:
+        return None, processes[0]
+    raise NotImplementedError(
+        "a sweep mixing non-Bernoulli drop processes runs one batched env per process; "
+        "call evaluate_drop_rates once per process"
+    )
+
+
+@torch.no_grad()
+def evaluate_drop_rates(
+    policy: Callable,
+    env: str = "hopper",
+    *,
+    drop_rates: Sequence[Union[float, DropProcess]] = DEFAULT_DROP_RATES,
+    episodes: int = 10,
+    seed: int = 0,
+    target_return: float = 4000.0,
+    max_steps: int = 1000,
+    agent: str = "agent",
+    progress: bool = True,
+    chunk_size: Optional[int] = None,
+) -> DropRateSweep:
+    """Evaluate ``policy`` at every test drop rate, ``episodes`` episodes each.
+
+    Args:
+        policy: a TensorDict module mapping the env's TensorDict to one with ``"action"``,
+            typically :class:`~torchrl_defog.modules.DeFogInferenceWrapper` (it keeps the
+            per-sub-env context and resets it where ``"is_init"`` is set). Called in eval mode.
+        env: short name (``hopper``, ``halfcheetah``, ``walker2d``) or a gymnasium id.
+        drop_rates: Bernoulli test rates, or drop processes (e.g. ``MarkovDrop``).
+        episodes: episodes per condition.
+        seed: fixes env initial states (``seed + episode``) and drop streams.
+        target_return: the return-to-go target (unscaled).
+        max_steps: episode cap.
+        chunk_size: at most this many sub-envs in one batched env (memory / latency); results
+            do not depend on it.
+
+    Returns:
+        a :class:`DropRateSweep` with raw and D4RL-normalised returns.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_defog.eval import evaluate_drop_rates
+        >>> def random_policy(td):
+        ...     td["action"] = torch.zeros(*td.batch_size, 3)
+        ...     return td
+        >>> sweep = evaluate_drop_rates(random_policy, "hopper", drop_rates=[0.0, 0.5],
+        ...                             episodes=2, max_steps=20, progress=False)
+        >>> [row["episodes"] for row in sweep.summary()]
+        [2, 2]
+    """
+    from ..datasets.registry import env_entry
+
+    if int(episodes) < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes!r}")
+    if not target_return > 0:
+        raise ValueError(f"target_return must be positive, got {target_return!r}")
+    spec = env_entry(env)
+    processes = [p if isinstance(p, DropProcess) else as_drop_process(p) for p in drop_rates]
+    jobs = [(ci, e) for ci in range(len(processes)) for e in range(int(episodes))]
+    sweep = DropRateSweep(
+        env=spec.name, agent=agent, seed=int(seed), target_return=float(target_return),
+        ref_min_score=spec.ref_min_score, ref_max_score=spec.ref_max_score,
+    )
+    if hasattr(policy, "eval"):
+        policy.eval()
+    chunk = int(chunk_size or len(jobs))
+    groups = _group_jobs(jobs, processes, chunk)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(jobs), desc=f"eval {agent}", unit="ep", dynamic_ncols=True)
+    results = {}
+    for group in groups:
+        results.update(_run_group(policy, spec.env_id, group, processes, seed, target_return, max_steps, bar))
+    if bar is not None:
+        bar.close()
+    for ci, e in jobs:
+        ret, length = results[(ci, e)]
+        proc = processes[ci]
+        sweep.episodes.append({
+            "condition": _label(proc),
+            "drop_rate": float(proc.drop_rate),
+            "episode": e,
+            "return": ret,
+            "length": length,
+            "normalized": sweep.normalise(ret),
+        })
+    return sweep
+
+
+def _group_jobs(jobs, processes, chunk):
+    from ..drop import BernoulliDrop
+
+    # Bernoulli conditions batch together; each other process gets its own batched env.
+    bern = [j for j in jobs if isinstance(processes[j[0]], BernoulliDrop)]
+    groups = [bern[i:i + chunk] for i in range(0, len(bern), chunk)]
+    others = {}
+    for j in jobs:
+        if not isinstance(processes[j[0]], BernoulliDrop):
+            others.setdefault(j[0], []).append(j)
+    for js in others.values():
+        groups += [js[i:i + chunk] for i in range(0, len(js), chunk)]
+    return [g for g in groups if g]
+
+
+def _run_group(policy, env_id, group, processes, seed, target_return, max_steps, bar):
+    env = make_eval_env(
+        env_id,
+        [seed + e for _, e in group],
+        processes=[processes[ci] for ci, _ in group],
+        stream_ids=[condition_key(processes[ci]) * 1_000_003 + e for ci, e in group],
+        target_return=target_return,
+        seed=seed,
+        max_steps=max_steps,
+    )
+    try:
+        n = len(group)
+        returns = torch.zeros(n, dtype=torch.float64)
+        lengths = torch.zeros(n, dtype=torch.int64)
+        finished = torch.zeros(n, dtype=torch.bool)
+        td = env.reset()
+        if hasattr(policy, "reset"):
+            policy.reset()
+        for _ in range(max_steps):
+            td = policy(td)
+            td, td_next = env.step_and_maybe_reset(td)
+            reward = td.get(("next", "reward")).reshape(n).double()
+            done = td.get(("next", "done")).reshape(n)
+            live = ~finished
+            returns += torch.where(live, reward, torch.zeros_like(reward))
+            lengths += live.long()
+            newly = live & done
+            finished |= done
+            if bar is not None and bool(newly.any()):
+                bar.update(int(newly.sum()))
+            if bool(finished.all()):
+                break
+            td = td_next
+        if bar is not None and not bool(finished.all()):
+            bar.update(int((~finished).sum()))
+    finally:
+        env.close()
+    return {job: (float(returns[i]), int(lengths[i])) for i, job in enumerate(group)}

@@ -1,0 +1,259 @@
+"""A small hook-based offline training loop in the style of TorchRL's ``Trainer``.
+
+TorchRL's :class:`torchrl.trainers.Trainer` is built around a data collector; offline
+Decision-Transformer training has none (TorchRL's own sota ``dt.py`` writes its loop by hand).
+:class:`OfflineTrainer` keeps TorchRL's vocabulary (``register_op(stage, op)``, hooks with
+``state_dict``) for an offline loop: sample a batch from a replay buffer, compute a TorchRL loss,
+backward, clip (after backward: TorchRL's sota ``dt.py`` clips before, a no-op), step.
+
+Stages, in the order they fire within one step:
+
+``pre_step``      ``op(trainer)`` before sampling (stage switches live here)
+``batch_process`` ``op(batch) -> batch`` after sampling
+``post_loss``     ``op(trainer, loss_td)`` after the loss, before backward
+``post_optim``    ``op(trainer)`` after the optimiser step
+``post_step``     ``op(trainer, logs)`` at the end of a step (logging, eval, checkpoints)
+``end``           ``op(trainer)`` once, when training ends or is interrupted
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Callable, Dict, List, Optional
+
+import torch
+from tensordict import TensorDictBase
+
+__all__ = ["OfflineTrainer", "make_optimizer", "warmup_schedule", "sum_losses"]
+
+STAGES = ("pre_step", "batch_process", "post_loss", "post_optim", "post_step", "end")
+
+
+def sum_losses(loss_td: TensorDictBase) -> torch.Tensor:
+    """Sum of every ``loss_*`` entry of a TorchRL loss output."""
+    keys = [k for k in loss_td.keys() if isinstance(k, str) and k.startswith("loss_")]
+    if not keys:
+        raise KeyError(f"loss output has no 'loss_*' entry; keys: {list(loss_td.keys())}")
+    return sum(loss_td.get(k) for k in keys)
+
+
+def make_optimizer(
+    loss_module: torch.nn.Module,
+    *,
+    lr: float,
+    weight_decay: float,
+    params: Optional[List[torch.nn.Parameter]] = None,
+) -> torch.optim.Optimizer:
+    """AdamW over ``params`` (default: every trainable parameter of ``loss_module``).
+
+    A learned entropy temperature (``log_alpha`` of ``OnlineDTLoss``) gets no weight decay.
+    """
+    if params is None:
+        params = [p for p in loss_module.parameters() if p.requires_grad]
+    params = list(params)
+    if not params:
+        raise ValueError("no trainable parameters to optimise")
+    no_decay_ids = {id(p) for n, p in loss_module.named_parameters() if n.endswith("log_alpha")}
+    decay = [p for p in params if id(p) not in no_decay_ids]
+    no_decay = [p for p in params if id(p) in no_decay_ids]
+    groups = [{"params": decay, "weight_decay": weight_decay}]
+    if no_decay:
+        groups.append({"params": no_decay, "weight_decay": 0.0})
+    return torch.optim.AdamW(groups, lr=lr)
+
+
+def warmup_schedule(optimizer: torch.optim.Optimizer, warmup_steps: int):
+    """Linear warm-up over ``warmup_steps`` then constant (the paper's schedule)."""
+    warmup = max(int(warmup_steps), 0)
+    return torch.optim.lr_scheduler.LambdaLR(
+        optimizer, lambda s: 1.0 if warmup == 0 else min((s + 1) / warmup, 1.0)
+    )
+
+
+class OfflineTrainer:
+    """Offline training loop with TorchRL-style hooks.
+
+    Args:
+        loss_module: a TorchRL loss (``DTLoss``, ``OnlineDTLoss``, ``TD3BCLoss``, ...); its
+            ``loss_*`` outputs are summed.
+        replay_buffer: anything with ``.sample()`` returning a TensorDict.
+        optimizer: the optimiser (see :func:`make_optimizer`); hooks may replace it.
+        total_steps: gradient steps over all stages.
+        scheduler: optional LR scheduler stepped after every optimiser step.
+        grad_clip: max gradient norm, applied after ``backward()``; ``None`` or 0 disables.
+        progress: show a tqdm progress bar with losses and steps/s.
+        distributed: wrap the loss in ``torch.nn.parallel.DistributedDataParallel`` (needs an
+            initialised process group, see :mod:`torchrl_defog.trainers.distributed`); the wrapper
+            is rebuilt whenever a hook replaces the optimiser (the set of trainable parameters
+            changes at the freeze-trunk switch).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_defog.trainers import OfflineTrainer, make_optimizer
+        >>> class Loss(torch.nn.Module):
+        ...     def __init__(self):
+        ...         super().__init__()
+        ...         self.w = torch.nn.Parameter(torch.ones(1))
+        ...     def forward(self, td):
+        ...         return TensorDict({"loss_l2": ((self.w * td["x"]) ** 2).mean()}, [])
+        >>> class Buffer:
+        ...     def sample(self):
+        ...         return TensorDict({"x": torch.ones(4)}, [4])
+        >>> loss = Loss()
+        >>> trainer = OfflineTrainer(loss, Buffer(), make_optimizer(loss, lr=0.1, weight_decay=0.0),
+        ...                          total_steps=20, progress=False)
+        >>> seen = []
+        >>> trainer.register_op("post_step", lambda tr, logs: seen.append(tr.step))
+        >>> trainer.train()
+        >>> seen[-1], float(loss.w) < 1.0
+        (20, True)
+    """
+
+    def __init__(
+        self,
+        loss_module: torch.nn.Module,
+        replay_buffer,
+        optimizer: torch.optim.Optimizer,
+        *,
+        total_steps: int,
+        scheduler=None,
+        grad_clip: Optional[float] = None,
+        progress: bool = True,
+        distributed: bool = False,
+    ):
+        if int(total_steps) < 0:
+            raise ValueError(f"total_steps must be >= 0, got {total_steps!r}")
+        self.loss_module = loss_module
+        self.replay_buffer = replay_buffer
+        self.optimizer = optimizer
+        self.scheduler = scheduler
+        self.total_steps = int(total_steps)
+        self.grad_clip = grad_clip
+        self.progress = progress
+        self.distributed = distributed
+        self._ddp = None
+        self._ddp_for = None
+        self.step = 0
+        self.stage = "main"
+        self.interrupted = False
+        self._ops: Dict[str, List] = {s: [] for s in STAGES}
+        self._hooks: List = []  # objects with state_dict / load_state_dict / on_load
+        self.last_logs: Dict[str, float] = {}
+
+    # -- hooks ----------------------------------------------------------------------------
+    def register_op(self, stage: str, op: Callable) -> None:
+        if stage not in self._ops:
+            raise ValueError(f"unknown stage {stage!r}; stages: {STAGES}")
+        self._ops[stage].append(op)
+
+    def register_hook(self, hook) -> None:
+        """Register a hook object: ``hook.register(trainer)`` registers its ops."""
+        hook.register(self)
+        self._hooks.append(hook)
+
+    def _fire(self, stage, *args):
+        for op in self._ops[stage]:
+            op(*args)
+
+    # -- one step -------------------------------------------------------------------------
+    def optim_step(self) -> Dict[str, float]:
+        self._fire("pre_step", self)
+        batch = self.replay_buffer.sample()
+        for op in self._ops["batch_process"]:
+            batch = op(batch)
+        self.loss_module.train()
+        loss_td = self._forward_module()(batch)
+        loss = sum_losses(loss_td)
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"non-finite loss {float(loss)} at step {self.step}")
+        self._fire("post_loss", self, loss_td)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        params = [p for g in self.optimizer.param_groups for p in g["params"]]
+        logs = {k: float(v) for k, v in loss_td.items() if isinstance(k, str) and v.numel() == 1}
+        if self.grad_clip:
+            logs["grad_norm"] = float(torch.nn.utils.clip_grad_norm_(params, self.grad_clip))
+        self.optimizer.step()
+        if self.scheduler is not None:
+            self.scheduler.step()
+        logs["loss"] = float(loss)
+        logs["lr"] = self.optimizer.param_groups[0]["lr"]
+        self.step += 1
+        self._fire("post_optim", self)
+        return logs
+
+    def _forward_module(self):
+        if not self.distributed:
+            return self.loss_module
+        if self._ddp is None or self._ddp_for is not self.optimizer:
+            from torch.nn.parallel import DistributedDataParallel
+
+            # find_unused_parameters: GPT-2's token embedding (wte) is never used with
+            # inputs_embeds, and frozen parts change the used set between stages.
+            self._ddp = DistributedDataParallel(self.loss_module, find_unused_parameters=True)
+            self._ddp_for = self.optimizer
+        return self._ddp
+
+    def train(self) -> None:
+        """Run until ``total_steps``; Ctrl-C fires the ``end`` hooks (which checkpoint) and returns."""
+        bar = None
+        if self.progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=self.total_steps, initial=self.step, desc="train", dynamic_ncols=True)
+        t0, s0 = time.perf_counter(), self.step
+        try:
+            while self.step < self.total_steps:
+                logs = self.optim_step()
+                dt = time.perf_counter() - t0
+                logs["steps_per_s"] = (self.step - s0) / dt if dt > 0 else math.nan
+                self.last_logs = logs
+                self._fire("post_step", self, logs)
+                if bar is not None:
+                    bar.update(1)
+                    if self.step % 10 == 0 or self.step == self.total_steps:
+                        bar.set_postfix(
+                            stage=self.stage, loss=f"{logs['loss']:.4f}",
+                            it_s=f"{logs['steps_per_s']:.1f}", refresh=False,
+                        )
+        except KeyboardInterrupt:
+            self.interrupted = True
+        finally:
+            if bar is not None:
+                bar.close()
+            self._fire("end", self)
+
+    # -- state ----------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        # Only the sampler's state (drop mask, RNG, counters): the storage is the dataset itself.
+        sampler = getattr(self.replay_buffer, "_sampler", None)
+        return {
+            "step": self.step,
+            "stage": self.stage,
+            "loss_module": self.loss_module.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": None if self.scheduler is None else self.scheduler.state_dict(),
+            "sampler": sampler.state_dict() if sampler is not None and hasattr(sampler, "state_dict") else None,
+            "hooks": [h.state_dict() if hasattr(h, "state_dict") else None for h in self._hooks],
+            "rng": {"torch": torch.get_rng_state()},
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.step = int(state["step"])
+        self.stage = state.get("stage", "main")
+        self.loss_module.load_state_dict(state["loss_module"])
+        for hook, hstate in zip(self._hooks, state.get("hooks", [])):
+            if hstate is not None and hasattr(hook, "load_state_dict"):
+                hook.load_state_dict(hstate)
+        # hooks re-establish stage-dependent structure (frozen trunk, new optimiser) first
+        for hook in self._hooks:
+            if hasattr(hook, "on_load"):
+                hook.on_load(self)
+        self.optimizer.load_state_dict(state["optimizer"])
+        if self.scheduler is not None and state.get("scheduler") is not None:
+            self.scheduler.load_state_dict(state["scheduler"])
+        sampler = getattr(self.replay_buffer, "_sampler", None)
+        if state.get("sampler") is not None and sampler is not None:
+            sampler.load_state_dict(state["sampler"])
+        torch.set_rng_state(state["rng"]["torch"])
