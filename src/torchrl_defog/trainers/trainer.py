@@ -171,7 +171,7 @@ class OfflineTrainer:
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         params = [p for g in self.optimizer.param_groups for p in g["params"]]
-        logs = {k: float(v) for k, v in loss_td.items() if isinstance(k, str) and v.numel() == 1}
+        logs = {k: float(v.detach()) for k, v in loss_td.items() if isinstance(k, str) and v.numel() == 1}
         if self.grad_clip:
             logs["grad_norm"] = float(torch.nn.utils.clip_grad_norm_(params, self.grad_clip))
         self.optimizer.step()
