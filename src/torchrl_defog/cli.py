@@ -1,0 +1,37 @@
+"""``defog`` command line: one subcommand per module.
+
+Each entry of ``SUBCOMMANDS`` names a module that defines ``HELP`` (one line),
+``add_arguments(parser)`` and ``run(args) -> int``; heavy imports belong inside ``run`` so that
+``defog --help`` stays fast. Adding a subcommand is one line here.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+SUBCOMMANDS: dict[str, str] = {
+    "collect": "torchrl_defog.datasets.collect_cmd",
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="defog", description="DeFog (Decision Transformer under Random Frame Dropping)"
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, module_name in SUBCOMMANDS.items():
+        module = importlib.import_module(module_name)
+        p = sub.add_parser(name, help=module.HELP, description=module.HELP)
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args._run(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,290 @@
+"""Augmented Random Search (ARS V2-t, Mania, Guy & Recht 2018) for the behaviour policies.
+
+A linear policy ``a = clip(M (s - mu) / sigma)`` with running observation statistics ``(mu, sigma)``
+over every state visited in training. Each iteration draws ``n_directions`` Gaussian perturbations
+``delta_k``, rolls out ``M +/- noise * delta_k`` (one episode each, all in lock-step with one
+batched matmul per step), keeps the ``top_directions`` best by ``max(r+, r-)`` and moves ``M`` by
+``step_size / (b * sigma_R) * sum_k (r+_k - r-_k) delta_k``. Rewards are shifted by the survival
+bonus on Hopper and Walker2d during training, as in the paper.
+
+Rebuild the shipped policies (``datasets/policies/<env>.npz``) with::
+
+    python -m torchrl_defog.datasets.ars --env hopper
+    python -m torchrl_defog.datasets.ars --env halfcheetah
+    python -m torchrl_defog.datasets.ars --env walker2d
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .registry import ENVS, env_entry, normalized_score
+from .rollout import episode_seed, make_env, run_episodes
+
+__all__ = ["ARSConfig", "ARS_PRESETS", "LinearPolicy", "train_ars", "main"]
+
+
+@dataclass
+class ARSConfig:
+    """Hyper-parameters of one ARS run (defaults: the paper's Hopper values)."""
+
+    env: str = "hopper"
+    n_directions: int = 8  # N: perturbation directions per iteration
+    top_directions: int = 4  # b: best directions used in the update
+    step_size: float = 0.01  # alpha
+    noise: float = 0.025  # nu: perturbation scale
+    reward_shift: float = 1.0  # subtracted from every training reward (survival bonus)
+    max_seconds: float = 240.0  # wall-clock budget
+    max_iterations: int = 100_000
+    target_return: float | None = None  # stop once the evaluated return reaches it
+    eval_every: int = 5
+    eval_episodes: int = 3
+    seed: int = 0
+    n_envs: int = 16
+
+
+ARS_PRESETS: dict[str, ARSConfig] = {
+    "hopper": ARSConfig("hopper", 8, 4, 0.01, 0.025, 1.0, 240.0, target_return=3300.0),
+    "halfcheetah": ARSConfig(
+        "halfcheetah", 32, 4, 0.02, 0.03, 0.0, 300.0, target_return=6000.0
+    ),
+    "walker2d": ARSConfig(
+        "walker2d", 40, 30, 0.025, 0.01, 1.0, 300.0, target_return=4300.0
+    ),
+}
+
+
+@dataclass
+class LinearPolicy:
+    """``a = M (s - mean) / std`` (clipping to the action bounds is done by the runner)."""
+
+    M: np.ndarray  # [act_dim, obs_dim]
+    mean: np.ndarray  # [obs_dim]
+    std: np.ndarray  # [obs_dim]
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return ((obs - self.mean) / self.std) @ self.M.T
+
+
+class _RunningMoments:
+    def __init__(self, dim: int):
+        self.n = 0
+        self.sum = np.zeros(dim)
+        self.sumsq = np.zeros(dim)
+
+    def add(self, n: int, s: np.ndarray, sq: np.ndarray) -> None:
+        self.n += n
+        self.sum += s
+        self.sumsq += sq
+
+    @property
+    def mean(self) -> np.ndarray:
+        return self.sum / max(self.n, 1)
+
+    @property
+    def std(self) -> np.ndarray:
+        if self.n < 2:
+            return np.ones_like(self.sum)
+        var = np.maximum(self.sumsq / self.n - self.mean**2, 0.0)
+        std = np.sqrt(var)
+        return np.where(std < 1e-8, 1.0, std)  # constant features are left unscaled
+
+
+def evaluate(env_id, policy: LinearPolicy, seeds, n_envs=8, envs=None) -> np.ndarray:
+    """Undiscounted returns of the deterministic ``policy`` for one episode per seed."""
+    stats = run_episodes(
+        env_id, lambda o, j, t: policy(o), seeds, n_envs=n_envs, envs=envs
+    )
+    return stats.returns
+
+
+def train_ars(cfg: ARSConfig, log=print) -> dict:
+    """Train; returns a record with every iteration's policy and the periodic evaluations."""
+    entry = env_entry(cfg.env)
+    env_id = entry.env_id
+    envs = [make_env(env_id) for _ in range(max(cfg.n_envs, 2 * cfg.n_directions))]
+    obs_dim = envs[0].observation_space.shape[0]
+    act_dim = envs[0].action_space.shape[0]
+    rng = np.random.default_rng(cfg.seed)
+    M = np.zeros((act_dim, obs_dim))
+    moments = _RunningMoments(obs_dim)
+    n, b = cfg.n_directions, cfg.top_directions
+    hist = {k: [] for k in ("M", "mean", "std", "timesteps", "seconds", "train_return", "length")}
+    evals = {"iteration": [], "return": [], "timesteps": [], "seconds": []}
+    t0 = time.perf_counter()
+    timesteps = 0
+    it = 0
+    while it < cfg.max_iterations and time.perf_counter() - t0 < cfg.max_seconds:
+        mean, std = moments.mean.copy(), moments.std.copy()
+        hist["M"].append(M.copy())
+        hist["mean"].append(mean)
+        hist["std"].append(std)
+        deltas = rng.standard_normal((n, act_dim, obs_dim))
+        # episode 2k uses M + nu delta_k, episode 2k + 1 uses M - nu delta_k
+        signs = np.tile([1.0, -1.0], n)
+        mats = M[None] + cfg.noise * signs[:, None, None] * np.repeat(deltas, 2, axis=0)
+
+        def policy(o, j, t, mats=mats, mean=mean, std=std):
+            return np.einsum("wao,wo->wa", mats[j], (o - mean) / std)
+
+        seeds = [episode_seed(cfg.seed, it, e) for e in range(2 * n)]
+        st = run_episodes(
+            env_id, policy, seeds, n_envs=2 * n, envs=envs, reward_shift=cfg.reward_shift
+        )
+        moments.add(st.obs_count, st.obs_sum, st.obs_sumsq)
+        timesteps += st.steps
+        r = st.returns.reshape(n, 2)
+        hist["timesteps"].append(timesteps)
+        hist["seconds"].append(time.perf_counter() - t0)
+        hist["train_return"].append(float((r + cfg.reward_shift * st.lengths.reshape(n, 2)).mean()))
+        hist["length"].append(float(st.lengths.mean()))
+        order = np.argsort(-r.max(axis=1))[:b]
+        r_top = r[order]
+        sigma_r = r_top.std()
+        if sigma_r < 1e-8:
+            sigma_r = 1.0
+        M = M + cfg.step_size / (b * sigma_r) * np.einsum(
+            "k,kao->ao", r_top[:, 0] - r_top[:, 1], deltas[order]
+        )
+        it += 1
+        if it % cfg.eval_every == 0:
+            pol = LinearPolicy(M.copy(), moments.mean.copy(), moments.std.copy())
+            seeds = [episode_seed(cfg.seed, 10**6 + it, e) for e in range(cfg.eval_episodes)]
+            ret = float(evaluate(env_id, pol, seeds, envs=envs).mean())
+            sec = time.perf_counter() - t0
+            evals["iteration"].append(it)
+            evals["return"].append(ret)
+            evals["timesteps"].append(timesteps)
+            evals["seconds"].append(sec)
+            log(
+                f"[ars {cfg.env}] it {it:4d}  steps {timesteps:8d}  {sec:6.1f}s  "
+                f"eval {ret:8.1f}  (normalised {normalized_score(cfg.env, ret):5.1f})"
+            )
+            if cfg.target_return is not None and ret >= cfg.target_return:
+                break
+    # the policy after the last update, so that hist[i] is the policy *used* in iteration i
+    hist["M"].append(M.copy())
+    hist["mean"].append(moments.mean.copy())
+    hist["std"].append(moments.std.copy())
+    return {
+        "config": asdict(cfg),
+        "history": {k: np.asarray(v) for k, v in hist.items()},
+        "evals": {k: np.asarray(v) for k, v in evals.items()},
+    }
+
+
+def _policy_at(record: dict, it: int) -> LinearPolicy:
+    h = record["history"]
+    return LinearPolicy(h["M"][it], h["mean"][it], h["std"][it])
+
+
+def select_policies(
+    record: dict, *, medium_ratio=(1 / 3, 1 / 2), episodes: int = 10, log=print
+) -> dict:
+    """Pick the expert (best evaluated policy) and the medium checkpoint.
+
+    The medium policy is the earliest evaluated checkpoint whose re-evaluated return lies in
+    ``medium_ratio`` times the expert return (the closest to the middle of the range otherwise).
+    """
+    cfg = record["config"]
+    env_id = env_entry(cfg["env"]).env_id
+    ev = record["evals"]
+    envs = [make_env(env_id) for _ in range(episodes)]
+    seeds = [episode_seed(cfg["seed"], 2 * 10**6, e) for e in range(episodes)]
+
+    def score(it):
+        return float(evaluate(env_id, _policy_at(record, it), seeds, envs=envs).mean())
+
+    # re-evaluate the best few evaluated checkpoints with more episodes
+    cands = [int(ev["iteration"][i]) for i in np.argsort(-ev["return"])[:4]]
+    scored = {it: score(it) for it in cands}
+    expert_it = max(scored, key=scored.get)
+    expert_ret = scored[expert_it]
+    log(f"expert: iteration {expert_it}, return {expert_ret:.1f}")
+    lo, hi = medium_ratio[0] * expert_ret, medium_ratio[1] * expert_ret
+    mid = 0.5 * (lo + hi)
+    best = None
+    for i in range(len(ev["iteration"])):
+        it = int(ev["iteration"][i])
+        if it >= expert_it or not (0.6 * lo <= ev["return"][i] <= 1.4 * hi):
+            continue
+        ret = score(it)
+        if lo <= ret <= hi:
+            best = (it, ret)
+            break
+        if best is None or abs(ret - mid) < abs(best[1] - mid):
+            best = (it, ret)
+    if best is None:
+        raise RuntimeError("no checkpoint before the expert to serve as medium policy")
+    medium_it, medium_ret = best
+    log(f"medium: iteration {medium_it}, return {medium_ret:.1f} "
+        f"({medium_ret / expert_ret:.2f} of expert)")
+    return {
+        "expert_iteration": expert_it,
+        "expert_return": expert_ret,
+        "medium_iteration": medium_it,
+        "medium_return": medium_ret,
+    }
+
+
+def save_policies(record: dict, sel: dict, path: Path, command: str) -> Path:
+    """Write the shipped policy file: expert, medium, and the medium-replay checkpoints."""
+    h = record["history"]
+    e, m = sel["expert_iteration"], sel["medium_iteration"]
+    meta = {
+        "algorithm": "ARS V2-t (torchrl_defog.datasets.ars)",
+        "command": command,
+        "config": record["config"],
+        **sel,
+        "replay_episodes_per_iteration": 2 * record["config"]["n_directions"],
+        "replay_noise": record["config"]["noise"],
+        "training_timesteps": int(h["timesteps"][-1]),
+        "training_seconds": float(h["seconds"][-1]),
+    }
+    f32 = np.float32
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(
+        path,
+        expert_M=h["M"][e].astype(f32), expert_mean=h["mean"][e].astype(f32),
+        expert_std=h["std"][e].astype(f32),
+        medium_M=h["M"][m].astype(f32), medium_mean=h["mean"][m].astype(f32),
+        medium_std=h["std"][m].astype(f32),
+        # the policies rolled out by iterations 0 .. m-1 (before medium level was reached)
+        replay_M=h["M"][:m].astype(f32), replay_mean=h["mean"][:m].astype(f32),
+        replay_std=h["std"][:m].astype(f32), replay_length=h["length"][:m].astype(f32),
+        replay_train_return=h["train_return"][:m].astype(f32),
+        eval_iteration=record["evals"]["iteration"], eval_return=record["evals"]["return"],
+        eval_timesteps=record["evals"]["timesteps"], eval_seconds=record["evals"]["seconds"],
+        meta=np.array(json.dumps(meta)),
+    )
+    return path
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(
+        prog="python -m torchrl_defog.datasets.ars",
+        description="Train ARS behaviour policies and write datasets/policies/<env>.npz",
+    )
+    p.add_argument("--env", required=True, choices=sorted(ENVS))
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-seconds", type=float, default=None)
+    p.add_argument("--out", type=Path, default=None, help="default: the package's policies/")
+    a = p.parse_args(argv)
+    cfg = ARSConfig(**{**asdict(ARS_PRESETS[a.env]), "seed": a.seed})
+    if a.max_seconds is not None:
+        cfg.max_seconds = a.max_seconds
+    record = train_ars(cfg)
+    sel = select_policies(record)
+    out = a.out or Path(__file__).parent / "policies" / f"{a.env}.npz"
+    cmd = "python -m torchrl_defog.datasets.ars " + " ".join(argv or __import__("sys").argv[1:])
+    save_policies(record, sel, out, cmd)
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()

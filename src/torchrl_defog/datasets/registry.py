@@ -1,0 +1,66 @@
+"""Environments and dataset levels known to the dataset generator, with D4RL reference scores."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["EnvEntry", "ENVS", "LEVELS", "env_entry", "check_level", "normalized_score"]
+
+
+@dataclass(frozen=True)
+class EnvEntry:
+    """A MuJoCo task: gymnasium id and D4RL reference returns (random / expert)."""
+
+    name: str
+    env_id: str
+    ref_min_score: float
+    ref_max_score: float
+
+
+# D4RL reference returns (normalised score = 100 * (R - min) / (max - min)).
+ENVS: dict[str, EnvEntry] = {
+    "hopper": EnvEntry("hopper", "Hopper-v5", -20.272305, 3234.3),
+    "halfcheetah": EnvEntry("halfcheetah", "HalfCheetah-v5", -280.178953, 12135.0),
+    "walker2d": EnvEntry("walker2d", "Walker2d-v5", 1.629008, 4592.3),
+}
+
+LEVELS = ("expert", "medium", "medium-replay", "random")
+
+
+def env_entry(env: str) -> EnvEntry:
+    """Look ``env`` up by short name (``"hopper"``) or gymnasium id (``"Hopper-v5"``)."""
+    key = str(env).lower()
+    if key in ENVS:
+        return ENVS[key]
+    for entry in ENVS.values():
+        if entry.env_id.lower() == key:
+            return entry
+    raise ValueError(
+        f"unknown env {env!r}; expected one of {sorted(ENVS)} "
+        f"(or {sorted(e.env_id for e in ENVS.values())})"
+    )
+
+
+def check_level(level: str) -> str:
+    if level not in LEVELS:
+        raise ValueError(f"unknown level {level!r}; expected one of {list(LEVELS)}")
+    return level
+
+
+def normalized_score(env: str, returns):
+    """D4RL-normalised score ``100 * (R - ref_min) / (ref_max - ref_min)``.
+
+    Accepts a scalar (returns a float) or an array / tensor of returns (returns the same type).
+
+    Examples:
+        >>> round(normalized_score("hopper", 3234.3), 6)
+        100.0
+        >>> round(normalized_score("Walker2d-v5", 1.629008), 6)
+        0.0
+    """
+    e = env_entry(env)
+    scale = 100.0 / (e.ref_max_score - e.ref_min_score)
+    if np.isscalar(returns):
+        return float((returns - e.ref_min_score) * scale)
+    return (returns - e.ref_min_score) * scale
