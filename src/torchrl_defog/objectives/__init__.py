@@ -1,1 +1,12 @@
-"""torchrl_defog.objectives"""
+"""torchrl_defog.objectives: only what TorchRL's DT losses lack.
+
+DeFog actors train with TorchRL's own :class:`~torchrl.objectives.DTLoss` (deterministic
+actor, MSE) and :class:`~torchrl.objectives.OnlineDTLoss` (Gaussian actor, NLL + entropy),
+which honour the padding mask through ``loss_mask_key`` (``"auto"`` picks up
+``("collector", "mask")``). Added here: :class:`ReconstructionLoss` (auxiliary next-state /
+return-to-go heads) and :class:`DiscreteDTLoss` (cross-entropy for discrete actions).
+"""
+from .discrete import DiscreteDTLoss
+from .reconstruction import ReconstructionLoss
+
+__all__ = ["DiscreteDTLoss", "ReconstructionLoss"]

@@ -1,0 +1,251 @@
+"""DeFog actors: TorchRL's ``DTActor`` / ``OnlineDTActor`` heads on a drop-span Decision Transformer."""
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
+from torch import nn
+from torchrl.data import TensorSpec
+from torchrl.modules import DecisionTransformer, ProbabilisticActor, TanhDelta, TanhNormal
+
+from .transformer import DropSpanDecisionTransformer
+
+__all__ = ["DeFogActor", "OnlineDeFogActor", "make_defog_policy"]
+
+
+def _orthogonal_init(m: nn.Module) -> None:
+    # the init TorchRL's DT actors give their heads
+    if isinstance(m, nn.Linear):
+        nn.init.orthogonal_(m.weight.data)
+        if m.bias is not None:
+            m.bias.data.fill_(0.0)
+
+
+class _DeFogActorBase(nn.Module):
+    """Builds ``self.transformer`` (a :class:`DropSpanDecisionTransformer`) and the aux heads."""
+
+    def __init__(
+        self,
+        state_dim: int,
+        action_dim: int,
+        transformer_config: dict | DecisionTransformer.DTConfig | None = None,
+        *,
+        aux_heads: bool = False,
+        device: torch.device | None = None,
+        **model_kwargs,
+    ):
+        super().__init__()
+        if transformer_config is None:
+            transformer_config = self.default_config()
+        if isinstance(transformer_config, DecisionTransformer.DTConfig):
+            transformer_config = dataclasses.asdict(transformer_config)
+        self.transformer = DropSpanDecisionTransformer(
+            state_dim, action_dim, transformer_config, device=device, **model_kwargs
+        )
+        self.aux_heads = bool(aux_heads)
+        if self.aux_heads:
+            h = transformer_config["n_embd"]
+            self.aux_state_head = nn.Linear(h, state_dim, device=device)
+            self.aux_return_head = nn.Linear(h, 1, device=device)
+        self._build_heads(action_dim, device)
+
+    def _build_heads(self, action_dim: int, device) -> None:
+        raise NotImplementedError
+
+    def _features(self, observation, action, return_to_go, drop_span, timestep, mask):
+        """State-token features and, with aux heads, next (normalised) state / rtg predictions."""
+        x = self.transformer.tokens(observation, action, return_to_go, drop_span, timestep, mask)
+        if not self.aux_heads:
+            return x[..., 1, :], ()
+        # as in the DT paper, the action token a_t predicts s_{t+1} and g_{t+1}
+        action_tokens = x[..., 2, :]
+        return x[..., 1, :], (self.aux_state_head(action_tokens), self.aux_return_head(action_tokens))
+
+    @classmethod
+    def default_config(cls) -> DecisionTransformer.DTConfig:
+        """The paper's MuJoCo trunk (hidden 512, 4 layers, 4 heads), as TorchRL's actors."""
+        return DecisionTransformer.DTConfig(
+            n_embd=512,
+            n_layer=4,
+            n_head=4,
+            n_inner=2048,
+            activation="relu",
+            n_positions=1024,
+            resid_pdrop=0.1,
+            attn_pdrop=0.1,
+        )
+
+
+class DeFogActor(_DeFogActorBase):
+    """Deterministic DeFog actor, the drop-span counterpart of :class:`torchrl.modules.DTActor`.
+
+    Same attributes as ``DTActor`` (``transformer``, ``action_layer``), so a ``DTActor`` state dict
+    loads (:func:`~torchrl_defog.modules.load_vanilla_dt_state_dict`). Returns the action
+    parameter read from the state token at each step (feed it to ``TanhDelta`` in a
+    :class:`~torchrl.modules.ProbabilisticActor`, as TorchRL's dt script, and train with
+    :class:`~torchrl.objectives.DTLoss`). This is what the authors' MuJoCo code trains.
+
+    Args:
+        state_dim (int): observation size.
+        action_dim (int): action size.
+        transformer_config (DecisionTransformer.DTConfig or dict, optional): GPT-2 config.
+            Defaults to :meth:`default_config` (the paper's 512 / 4 layers / 4 heads).
+
+    Keyword Args:
+        aux_heads (bool): add next-state and next-return-to-go heads on the action tokens (the
+            paper's Appendix C.1 reconstruction ablation); forward then also returns their
+            (normalised) predictions. Defaults to ``False``.
+        device (torch.device, optional): device of the parameters.
+        **model_kwargs: :class:`DropSpanDecisionTransformer` keywords (``max_drop_span``,
+            ``max_timestep``, ``implicit``, ``obs_loc``, ``obs_scale``, ``rtg_scale``,
+            ``attn_implementation``).
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_defog.modules import DeFogActor
+        >>> cfg = DeFogActor.default_config()
+        >>> cfg.n_embd, cfg.n_layer, cfg.n_head, cfg.n_inner = 32, 1, 1, 64
+        >>> actor = DeFogActor(4, 2, cfg, max_drop_span=20)
+        >>> obs, act, rtg = torch.randn(8, 10, 4), torch.randn(8, 10, 2), torch.randn(8, 10, 1)
+        >>> actor(obs, act, rtg, drop_span=torch.zeros(8, 10, 1, dtype=torch.long)).shape
+        torch.Size([8, 10, 2])
+    """
+
+    def _build_heads(self, action_dim: int, device) -> None:
+        self.action_layer = nn.Linear(self.transformer.hidden_size, action_dim, device=device)
+        self.action_layer.apply(_orthogonal_init)
+
+    def forward(
+        self,
+        observation: torch.Tensor,
+        action: torch.Tensor,
+        return_to_go: torch.Tensor,
+        drop_span: torch.Tensor | None = None,
+        timestep: torch.Tensor | None = None,
+        mask: torch.Tensor | None = None,
+    ) -> torch.Tensor | tuple[torch.Tensor, ...]:
+        hidden, aux = self._features(observation, action, return_to_go, drop_span, timestep, mask)
+        out = self.action_layer(hidden)
+        return (out, *aux) if aux else out
+
+
+class OnlineDeFogActor(_DeFogActorBase):
+    """Gaussian DeFog actor, the drop-span counterpart of :class:`torchrl.modules.OnlineDTActor`.
+
+    Returns ``(loc, scale)`` of the action distribution (``log_std`` squashed by ``tanh`` into
+    ``[-5, 2]`` exactly as ``OnlineDTActor``); use it with ``TanhNormal`` in a
+    :class:`~torchrl.modules.ProbabilisticActor` and :class:`~torchrl.objectives.OnlineDTLoss`
+    (NLL + entropy), the paper's MuJoCo default. Same attributes as ``OnlineDTActor``
+    (``transformer``, ``action_layer_mean``, ``action_layer_logstd``). Arguments as
+    :class:`DeFogActor`; with ``aux_heads=True`` forward returns ``(loc, scale, state_pred,
+    return_to_go_pred)``.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_defog.modules import OnlineDeFogActor
+        >>> cfg = OnlineDeFogActor.default_config()
+        >>> cfg.n_embd, cfg.n_layer, cfg.n_head, cfg.n_inner = 32, 1, 1, 64
+        >>> actor = OnlineDeFogActor(4, 2, cfg)
+        >>> obs, act, rtg = torch.randn(8, 10, 4), torch.randn(8, 10, 2), torch.randn(8, 10, 1)
+        >>> loc, scale = actor(obs, act, rtg, drop_span=torch.zeros(8, 10, 1, dtype=torch.long))
+        >>> loc.shape, bool((scale > 0).all())
+        (torch.Size([8, 10, 2]), True)
+    """
+
+    log_std_min: float = -5.0
+    log_std_max: float = 2.0
+
+    def _build_heads(self, action_dim: int, device) -> None:
+        h = self.transformer.hidden_size
+        self.action_layer_mean = nn.Linear(h, action_dim, device=device)
+        self.action_layer_logstd = nn.Linear(h, action_dim, device=device)
+        self.action_layer_mean.apply(_orthogonal_init)
+        self.action_layer_logstd.apply(_orthogonal_init)
+
+    def forward(
+        self,
+        observation: torch.Tensor,
+        action: torch.Tensor,
+        return_to_go: torch.Tensor,
+        drop_span: torch.Tensor | None = None,
+        timestep: torch.Tensor | None = None,
+        mask: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, ...]:
+        hidden, aux = self._features(observation, action, return_to_go, drop_span, timestep, mask)
+        mu = self.action_layer_mean(hidden)
+        log_std = torch.tanh(self.action_layer_logstd(hidden))
+        log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (log_std + 1.0)
+        return (mu, log_std.exp(), *aux)
+
+
+_ARGS = ("observation", "action", "return_to_go", "drop_span", "timestep", "mask")
+
+
+def make_defog_policy(
+    net: DeFogActor | OnlineDeFogActor,
+    action_spec: TensorSpec | None = None,
+    *,
+    observation_key: NestedKey = "observation",
+    action_key: NestedKey = "action",
+    return_to_go_key: NestedKey = "return_to_go",
+    drop_span_key: NestedKey | None = "drop_span",
+    timestep_key: NestedKey | None = "timestep",
+    mask_key: NestedKey | None = None,
+    out_action_key: NestedKey = "action",
+) -> ProbabilisticActor:
+    """Wraps a DeFog actor into the :class:`~torchrl.modules.ProbabilisticActor` TorchRL's sota
+    dt / odt scripts build (``TanhDelta`` on ``"param"`` / ``TanhNormal`` on ``"loc"``, ``"scale"``).
+
+    Keys name the tensordict entries read for each forward argument; ``drop_span_key=None`` gives
+    a vanilla DT input, the sampled / deterministic action goes to ``out_action_key``,
+    ``timestep_key`` is only read if the model has a timestep embedding, and
+    ``mask_key`` (e.g. ``("collector", "mask")``) is off by default: training windows are right
+    padded, which the causal mask already hides from valid steps. With aux heads, the predictions
+    are written to ``"state_pred"`` and ``"return_to_go_pred"``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_defog.modules import DeFogActor, make_defog_policy
+        >>> cfg = DeFogActor.default_config()
+        >>> cfg.n_embd, cfg.n_layer, cfg.n_head, cfg.n_inner = 32, 1, 1, 64
+        >>> policy = make_defog_policy(DeFogActor(4, 2, cfg))
+        >>> td = TensorDict({"observation": torch.randn(8, 10, 4), "action": torch.zeros(8, 10, 2),
+        ...     "return_to_go": torch.randn(8, 10, 1),
+        ...     "drop_span": torch.zeros(8, 10, 1, dtype=torch.long)}, [8, 10])
+        >>> policy(td)["action"].shape
+        torch.Size([8, 10, 2])
+    """
+    model = net.transformer
+    if timestep_key is not None and model.embed_timestep is None:
+        timestep_key = None
+    keys = (observation_key, action_key, return_to_go_key, drop_span_key, timestep_key, mask_key)
+    in_keys = {arg: key for key, arg in zip(keys, _ARGS) if key is not None}
+    aux = ["state_pred", "return_to_go_pred"] if net.aux_heads else []
+    if isinstance(net, OnlineDeFogActor):
+        params = ["loc", "scale"]
+        dist_class = TanhNormal
+        one = torch.ones((), device=model.obs_loc.device)
+        dist_kwargs = {"low": -one, "high": one, "tanh_loc": False, "upscale": 5 * one}
+    elif isinstance(net, DeFogActor):
+        params = ["param"]
+        dist_class = TanhDelta
+        if action_spec is not None:
+            dist_kwargs = {"low": action_spec.space.low, "high": action_spec.space.high}
+        else:
+            dist_kwargs = {"low": -1.0, "high": 1.0}
+    else:
+        raise TypeError(f"net must be a DeFogActor or OnlineDeFogActor, got {type(net).__name__}.")
+    module = TensorDictModule(net, in_keys=in_keys, out_keys=params + aux)
+    return ProbabilisticActor(
+        module,
+        in_keys=params,
+        out_keys=[out_action_key],
+        spec=action_spec,
+        distribution_class=dist_class,
+        distribution_kwargs=dist_kwargs,
+        cache_dist=False,
+        return_log_prob=False,
+    )

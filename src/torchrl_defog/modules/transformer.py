@@ -1,0 +1,309 @@
+"""The DeFog sequence model: TorchRL's Decision Transformer plus drop-span (and timestep) embeddings."""
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+from torch import nn
+from torchrl.modules import DecisionTransformer
+
+__all__ = ["DropSpanDecisionTransformer", "load_vanilla_dt_state_dict"]
+
+# Std of the normal init of the new embedding tables (GPT-2's ``initializer_range``).
+_EMBED_INIT_STD = 0.02
+
+
+class DropSpanDecisionTransformer(DecisionTransformer):
+    """Decision Transformer whose state and return-to-go tokens carry a drop-span embedding.
+
+    The DeFog token construction (paper, eq. 1): with :math:`k_t` the drop span (steps since the
+    last delivered frame, 0 when delivered) and :math:`\\omega(t)` the optional timestep embedding,
+
+    .. math::
+        u_{s_t} = \\phi_s(\\hat s_t) + \\psi(k_t) + \\omega(t),\\quad
+        u_{g_t} = \\phi_g(\\hat g_t) + \\psi(k_t) + \\omega(t),\\quad
+        u_{a_t} = \\phi_a(a_t) + \\omega(t).
+
+    It extends :class:`torchrl.modules.DecisionTransformer` (HuggingFace GPT-2 trunk) and keeps
+    its attributes (``transformer``, ``embed_state``, ``embed_action``, ``embed_return``,
+    ``embed_ln``) and config, so a vanilla TorchRL DT state dict loads into it
+    (see :func:`load_vanilla_dt_state_dict`). Added parts:
+
+    - ``embed_drop_span``: ``nn.Embedding(max_drop_span + 1, n_embd)``. Spans above
+      ``max_drop_span`` are **clamped** to it (they share the last row); negative spans raise.
+    - ``embed_timestep`` (only if ``max_timestep`` is given): ``nn.Embedding(max_timestep, n_embd)``
+      on all three tokens; timesteps ``>= max_timestep`` are clamped to ``max_timestep - 1``.
+    - ``implicit=True``: the paper's ablation: no drop-span table; the state and return-to-go
+      tokens get :math:`\\omega(t - k_t)` (the timestep of the delivered frame) instead. Needs
+      ``max_timestep``.
+    - ``mask`` (bool ``[..., K]``, ``True`` = valid step) becomes GPT-2's ``attention_mask``: no
+      token attends to a masked step. Positions stay the slot indices, so, as in training, put
+      valid steps first (right padding). Right padding is already invisible to the valid steps
+      under the causal mask, so the mask is only needed for other layouts.
+    - normalisation in the module (buffers, travel with the checkpoint): the model sees
+      ``(observation - obs_loc) / obs_scale`` and ``return_to_go / rtg_scale``; callers pass raw
+      values. ``obs_scale`` is clamped to at least ``1e-6``.
+
+    ``drop_span=None`` adds no drop-span embedding: with ``max_timestep=None`` this is exactly
+    TorchRL's vanilla DT forward.
+
+    Args:
+        state_dim (int): observation size.
+        action_dim (int): action size.
+        config (DecisionTransformer.DTConfig or dict, optional): GPT-2 config, as TorchRL's DT.
+
+    Keyword Args:
+        max_drop_span (int): largest span with its own embedding row. Defaults to ``1000``
+            (the authors size it to the episode length).
+        max_timestep (int, optional): size of the timestep table; ``None`` (default, as the
+            paper for MuJoCo) disables the timestep embedding.
+        implicit (bool): implicit drop-span ablation (see above). Defaults to ``False``.
+        obs_loc, obs_scale (Tensor, optional): observation mean / std. Default 0 / 1.
+        rtg_scale (float): return-to-go divisor. Defaults to ``1000.0`` (the authors' scale).
+        attn_implementation (str, optional): GPT-2 attention backend (``"sdpa"`` or
+            ``"eager"``); ``None`` keeps transformers' default.
+        device (torch.device, optional): device of the parameters.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_defog.modules import DropSpanDecisionTransformer
+        >>> config = DropSpanDecisionTransformer.DTConfig(n_embd=32, n_layer=1, n_head=1, n_inner=64)
+        >>> model = DropSpanDecisionTransformer(4, 2, config, max_drop_span=50)
+        >>> obs, act, rtg = torch.randn(3, 10, 4), torch.randn(3, 10, 2), torch.randn(3, 10, 1)
+        >>> span = torch.randint(0, 5, (3, 10, 1))
+        >>> model(obs, act, rtg, drop_span=span).shape
+        torch.Size([3, 10, 32])
+    """
+
+    def __init__(
+        self,
+        state_dim: int,
+        action_dim: int,
+        config: dict | DecisionTransformer.DTConfig | None = None,
+        *,
+        max_drop_span: int = 1000,
+        max_timestep: int | None = None,
+        implicit: bool = False,
+        obs_loc: torch.Tensor | None = None,
+        obs_scale: torch.Tensor | None = None,
+        rtg_scale: float = 1000.0,
+        attn_implementation: str | None = None,
+        device: torch.device | None = None,
+    ):
+        super().__init__(state_dim, action_dim, config=config, device=device)
+        if int(max_drop_span) < 0:
+            raise ValueError(f"max_drop_span must be >= 0, got {max_drop_span}.")
+        if max_timestep is not None and int(max_timestep) < 1:
+            raise ValueError(f"max_timestep must be >= 1 or None, got {max_timestep}.")
+        if implicit and max_timestep is None:
+            raise ValueError(
+                "implicit=True replaces timestep embeddings of dropped tokens, so it needs "
+                "max_timestep (a timestep embedding); got max_timestep=None."
+            )
+        self.max_drop_span = int(max_drop_span)
+        self.max_timestep = None if max_timestep is None else int(max_timestep)
+        self.implicit = bool(implicit)
+        self.n_positions = self.transformer.config.n_positions
+        h = self.hidden_size
+        self.embed_drop_span = (
+            None if implicit else nn.Embedding(self.max_drop_span + 1, h, device=device)
+        )
+        self.embed_timestep = (
+            None if max_timestep is None else nn.Embedding(self.max_timestep, h, device=device)
+        )
+        for emb in (self.embed_drop_span, self.embed_timestep):
+            if emb is not None:
+                nn.init.normal_(emb.weight, std=_EMBED_INIT_STD)
+        self.register_buffer("obs_loc", torch.zeros(state_dim, device=device))
+        self.register_buffer("obs_scale", torch.ones(state_dim, device=device))
+        self.register_buffer("rtg_scale", torch.ones((), device=device))
+        self.set_normalization(obs_loc=obs_loc, obs_scale=obs_scale, rtg_scale=rtg_scale)
+        if attn_implementation is not None:
+            self.transformer.set_attn_implementation(attn_implementation)
+
+    @torch.no_grad()
+    def set_normalization(
+        self,
+        obs_loc: torch.Tensor | None = None,
+        obs_scale: torch.Tensor | None = None,
+        rtg_scale: float | torch.Tensor | None = None,
+    ) -> None:
+        """Sets (in place) the observation mean / std and the return-to-go scale; ``None`` keeps."""
+        for name, value in (("obs_loc", obs_loc), ("obs_scale", obs_scale)):
+            if value is None:
+                continue
+            value = torch.as_tensor(value, dtype=torch.float32)
+            if value.shape not in ((), (self.state_dim,)):
+                raise ValueError(
+                    f"{name} must have shape [{self.state_dim}] (state_dim) or be a scalar, "
+                    f"got {tuple(value.shape)}."
+                )
+            if name == "obs_scale":
+                value = value.clamp_min(1e-6)
+            getattr(self, name).copy_(value.expand(self.state_dim))
+        if rtg_scale is not None:
+            rtg_scale = torch.as_tensor(rtg_scale, dtype=torch.float32)
+            if rtg_scale.numel() != 1 or not bool(rtg_scale > 0):
+                raise ValueError(f"rtg_scale must be a positive scalar, got {rtg_scale}.")
+            self.rtg_scale.copy_(rtg_scale.reshape(()))
+
+    def normalize_observation(self, observation: torch.Tensor) -> torch.Tensor:
+        """The observation as the model sees it."""
+        return (observation - self.obs_loc) / self.obs_scale
+
+    def normalize_return_to_go(self, return_to_go: torch.Tensor) -> torch.Tensor:
+        """The return-to-go as the model sees it."""
+        return return_to_go / self.rtg_scale
+
+    def _check_inputs(self, observation, action, return_to_go, drop_span, timestep, mask):
+        if observation.ndim < 2:
+            raise ValueError(
+                "observation must be [*batch, K, state_dim] (a context of K steps), got shape "
+                f"{tuple(observation.shape)}."
+            )
+        lead = observation.shape[:-1]
+        expected = {
+            "observation": (observation, self.state_dim),
+            "action": (action, self.action_dim),
+            "return_to_go": (return_to_go, 1),
+        }
+        for name, (value, last) in expected.items():
+            if value.shape[:-1] != lead or value.shape[-1] != last:
+                raise ValueError(
+                    f"{name} must have shape {(*lead, last)} ([*batch, K, {last}]), got "
+                    f"{tuple(value.shape)} (observation is {tuple(observation.shape)})."
+                )
+        for name, value in (("drop_span", drop_span), ("timestep", timestep)):
+            if value is None:
+                continue
+            if value.dtype.is_floating_point or value.dtype == torch.bool or value.is_complex():
+                raise TypeError(f"{name} must be an integer tensor, got dtype {value.dtype}.")
+            if value.shape != (*lead, 1):
+                raise ValueError(
+                    f"{name} must have shape {(*lead, 1)} ([*batch, K, 1]), got "
+                    f"{tuple(value.shape)} (observation is {tuple(observation.shape)})."
+                )
+            if value.numel() and bool(value.min() < 0):
+                raise ValueError(f"{name} must be >= 0, got min {int(value.min())}.")
+        if mask is not None and mask.shape != lead:
+            raise ValueError(
+                f"mask must have shape {tuple(lead)} ([*batch, K]), got {tuple(mask.shape)}."
+            )
+        if 3 * lead[-1] > self.n_positions:
+            raise ValueError(
+                f"context length K={lead[-1]} needs 3*K={3 * lead[-1]} positions, more than the "
+                f"model's n_positions={self.n_positions}."
+            )
+        if self.embed_timestep is not None and timestep is None:
+            raise ValueError(
+                "this model has a timestep embedding (max_timestep set): pass timestep."
+            )
+        if self.implicit and drop_span is None:
+            raise ValueError("implicit=True needs drop_span to shift the timestep embedding.")
+
+    def tokens(
+        self,
+        observation: torch.Tensor,
+        action: torch.Tensor,
+        return_to_go: torch.Tensor,
+        drop_span: torch.Tensor | None = None,
+        timestep: torch.Tensor | None = None,
+        mask: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Trunk outputs for all tokens, ``[*batch, K, 3, n_embd]`` in order (rtg, state, action)."""
+        self._check_inputs(observation, action, return_to_go, drop_span, timestep, mask)
+        batch_shape, K = observation.shape[:-2], observation.shape[-2]
+        s = self.embed_state(self.normalize_observation(observation))
+        a = self.embed_action(action)
+        g = self.embed_return(self.normalize_return_to_go(return_to_go))
+        span = None if drop_span is None else drop_span.squeeze(-1)
+        if span is not None and self.embed_drop_span is not None:
+            d = self.embed_drop_span(span.clamp(max=self.max_drop_span))
+            s = s + d
+            g = g + d
+        if self.embed_timestep is not None:
+            t = timestep.squeeze(-1).clamp(max=self.max_timestep - 1)
+            w = self.embed_timestep(t)
+            w_sg = self.embed_timestep((t - span).clamp(min=0)) if self.implicit else w
+            s = s + w_sg
+            g = g + w_sg
+            a = a + w
+        # (R_1, s_1, a_1, R_2, ...): states predict actions autoregressively
+        x = torch.stack((g, s, a), dim=-2).reshape(-1, 3 * K, self.hidden_size)
+        x = self.embed_ln(x)
+        attention_mask = None
+        if mask is not None:
+            attention_mask = mask.reshape(-1, K).repeat_interleave(3, dim=-1).long()
+        x = self.transformer(inputs_embeds=x, attention_mask=attention_mask)["last_hidden_state"]
+        return x.reshape(*batch_shape, K, 3, self.hidden_size)
+
+    def forward(
+        self,
+        observation: torch.Tensor,
+        action: torch.Tensor,
+        return_to_go: torch.Tensor,
+        drop_span: torch.Tensor | None = None,
+        timestep: torch.Tensor | None = None,
+        mask: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """State-token features ``[*batch, K, n_embd]`` (as TorchRL's DT returns)."""
+        return self.tokens(observation, action, return_to_go, drop_span, timestep, mask)[
+            ..., 1, :
+        ]
+
+
+_NEW_PREFIXES = ("embed_drop_span.", "embed_timestep.")
+_NEW_BUFFERS = ("obs_loc", "obs_scale", "rtg_scale")
+
+
+def load_vanilla_dt_state_dict(
+    module: nn.Module,
+    state_dict: Mapping[str, torch.Tensor],
+    *,
+    zero_new: bool = True,
+) -> list[str]:
+    """Loads a vanilla TorchRL DT (or ``DTActor`` / ``OnlineDTActor``) state dict into a DeFog one.
+
+    Every key of ``state_dict`` must exist in ``module`` (a mismatch raises, naming the keys);
+    keys of ``module`` it lacks must be DeFog's new parts (drop-span / timestep embeddings,
+    normalisation buffers, auxiliary heads). With ``zero_new=True`` the new embedding tables are
+    zeroed, so the loaded model reproduces the vanilla model's outputs exactly (with the default
+    normalisation buffers of a fresh module and ``rtg_scale=1``); their gradients are not zero,
+    so finetuning (e.g. :func:`freeze_trunk`) learns them.
+
+    Returns:
+        the names of ``module``'s entries that were not in ``state_dict``.
+
+    Examples:
+        >>> from torchrl.modules import DTActor
+        >>> from torchrl_defog.modules import DeFogActor, load_vanilla_dt_state_dict
+        >>> cfg = DTActor.default_config()
+        >>> cfg.n_embd, cfg.n_layer, cfg.n_inner = 32, 1, 64
+        >>> vanilla = DTActor(4, 2, transformer_config=cfg)
+        >>> defog = DeFogActor(4, 2, transformer_config=cfg)
+        >>> sorted(load_vanilla_dt_state_dict(defog, vanilla.state_dict()))[:2]
+        ['transformer.embed_drop_span.weight', 'transformer.obs_loc']
+    """
+    result = module.load_state_dict(state_dict, strict=False)
+    if result.unexpected_keys:
+        raise KeyError(
+            f"state_dict has keys the DeFog module lacks: {sorted(result.unexpected_keys)}."
+        )
+    allowed = [
+        k
+        for k in result.missing_keys
+        if k.rsplit(".", 1)[-1] in _NEW_BUFFERS
+        or any(p in k for p in _NEW_PREFIXES)
+        or ".aux_" in f".{k}"
+    ]
+    others = sorted(set(result.missing_keys) - set(allowed))
+    if others:
+        raise KeyError(f"state_dict misses trunk entries of the DeFog module: {others}.")
+    if zero_new:
+        with torch.no_grad():
+            for mod in module.modules():
+                if isinstance(mod, DropSpanDecisionTransformer):
+                    for emb in (mod.embed_drop_span, mod.embed_timestep):
+                        if emb is not None:
+                            emb.weight.zero_()
+    return list(result.missing_keys)
