@@ -1,1 +1,38 @@
-"""torchrl_defog.data"""
+"""torchrl_defog.data: offline datasets, train-time frame dropping, dataset statistics.
+
+- :func:`make_defog_buffer` builds a TorchRL replay buffer of frame-dropped context windows
+  from a flat TED dataset; it combines :class:`FrameDropSampler` (windows, drop mask, spans)
+  with :class:`FrameDropStorage` (reads dropped frames at the last delivered index).
+- :class:`TrajectoryIndex` / :func:`add_trajectory_keys`: trajectory boundaries, ``timestep``
+  and ``return_to_go`` of flat datasets.
+- ``load_dataset`` (Minari -> TED TensorDict) and ``DatasetStats`` are loaded on first use.
+"""
+from __future__ import annotations
+
+import importlib
+
+from .buffer import make_defog_buffer
+from .sampler import MASK_KEY, FrameDropSampler
+from .storage import PLACEHOLDERS, FrameDropStorage, FrameDropWindow
+from .trajectories import DONE_KEYS, TrajectoryIndex, add_trajectory_keys
+
+_LAZY = {"load_dataset": ".minari", "DatasetStats": ".stats"}
+
+__all__ = [
+    "make_defog_buffer",
+    "FrameDropSampler",
+    "FrameDropStorage",
+    "FrameDropWindow",
+    "TrajectoryIndex",
+    "add_trajectory_keys",
+    "MASK_KEY",
+    "DONE_KEYS",
+    "PLACEHOLDERS",
+    *_LAZY,
+]
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name], __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,0 +1,133 @@
+"""make_defog_buffer: a TorchRL replay buffer that serves frame-dropped context windows."""
+from __future__ import annotations
+
+from typing import Optional, Sequence
+
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data import TensorDictReplayBuffer
+from torchrl.data.replay_buffers.writers import ImmutableDatasetWriter
+
+from ..drop import DropProcess
+from .sampler import MASK_KEY, FrameDropSampler
+from .storage import FrameDropStorage
+from .trajectories import DONE_KEYS, TrajectoryIndex, add_trajectory_keys, check_flat_data
+
+__all__ = ["make_defog_buffer"]
+
+
+def make_defog_buffer(
+    data: TensorDictBase,
+    *,
+    context_len: int,
+    batch_size: int,
+    drop_rate=None,
+    process: Optional[DropProcess] = None,
+    update_interval: Optional[int] = 500,
+    fixed_mask: bool = False,
+    length_weighted: bool = True,
+    seed: Optional[int] = None,
+    placeholder: str = "last",
+    noise_scale: float = 1.0,
+    drop_action: bool = False,
+    drop_next: bool = False,
+    observation_keys: Sequence[NestedKey] = ("observation",),
+    traj_key: Optional[NestedKey] = "episode",
+    end_keys: Sequence[NestedKey] = DONE_KEYS,
+    mask_key: NestedKey = MASK_KEY,
+    transform=None,
+    prefetch: Optional[int] = None,
+) -> TensorDictReplayBuffer:
+    """Build a replay buffer of frame-dropped ``[batch_size, context_len]`` windows over ``data``.
+
+    The buffer is a plain :class:`~torchrl.data.TensorDictReplayBuffer` with a
+    :class:`~torchrl_defog.data.FrameDropSampler` (windows, drop mask, spans, schedule; reach it
+    as ``rb.sampler``), a :class:`~torchrl_defog.data.FrameDropStorage` (reads the dropped frames;
+    ``rb.storage``) and an ``ImmutableDatasetWriter`` (the dataset is read-only). Each
+    ``rb.sample()`` gives a TensorDict ``[batch_size, context_len]`` with:
+
+    - ``"observation"``, ``"return_to_go"``: the values stored at ``index - drop_span``;
+    - ``"action"``, ``"timestep"``, ``"episode"``, ``("next", ...)`` (reward, done flags, next
+      observation): the true values (see ``drop_action`` / ``drop_next``);
+    - ``"drop_span"`` int64 ``[B, K, 1]``, ``"frame_dropped"`` bool ``[B, K, 1]``;
+    - ``"index"`` int64 ``[B, K]``: the true flat index;
+    - ``mask_key`` (``("collector", "mask")``) bool ``[B, K]``: the real steps. Windows are
+      right-padded with zeros (``drop_span`` 0, ``index`` repeating the window's last step);
+      TorchRL losses such as ``DTLoss`` / ``OnlineDTLoss`` leave padding out through their
+      default ``loss_mask_key="auto"``.
+
+    Args:
+        data (TensorDictBase): a flat TED dataset ``[N]`` with ``"observation"``, ``"action"``,
+            ``"episode"`` (or done flags), ``("next", "reward")``, ...; ``"timestep"`` and
+            ``"return_to_go"`` are computed from the trajectories and rewards when missing.
+
+    Keyword Args:
+        context_len (int): ``K``, steps per window.
+        batch_size (int): windows per batch.
+        drop_rate, process, update_interval, fixed_mask, length_weighted, seed, traj_key,
+            end_keys, mask_key: see :class:`~torchrl_defog.data.FrameDropSampler`. With neither
+            ``drop_rate`` nor ``process`` nothing is dropped (a plain Decision Transformer buffer).
+        placeholder, noise_scale, drop_action, drop_next, observation_keys: see
+            :class:`~torchrl_defog.data.FrameDropStorage`.
+        transform: a replay-buffer transform, run on every sample (it sees the dropped frames,
+            ``drop_span`` and the mask).
+        prefetch (int, optional): batches to prepare in background threads.
+
+    Between training stages, change the rate without rebuilding:
+    ``rb.sampler.set_drop_rate(0.9)``, ``rb.sampler.set_process(MarkovDrop(0.2, 0.9))``,
+    ``rb.sampler.set_update_interval(100)``, ``rb.storage.set_placeholder("zeros")``.
+    ``rb.state_dict()`` / ``rb.dumps(path)`` save the sampler's mask, generator and counters too.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_defog.data import make_defog_buffer
+        >>> n = 200
+        >>> data = TensorDict({
+        ...     "observation": torch.randn(n, 11),
+        ...     "action": torch.rand(n, 3) * 2 - 1,
+        ...     "episode": torch.arange(n) // 50,
+        ...     ("next", "observation"): torch.randn(n, 11),
+        ...     ("next", "reward"): torch.ones(n, 1),
+        ...     ("next", "done"): (torch.arange(n) % 50 == 49).unsqueeze(-1),
+        ... }, [n])
+        >>> rb = make_defog_buffer(data, context_len=20, batch_size=8, drop_rate=0.8, seed=0)
+        >>> batch = rb.sample()
+        >>> batch.shape, batch["drop_span"].shape, batch["collector", "mask"].shape
+        (torch.Size([8, 20]), torch.Size([8, 20, 1]), torch.Size([8, 20]))
+        >>> rb.sampler.set_drop_rate(0.9)  # e.g. the freeze-trunk stage
+        >>> round(rb.sample() is not None and rb.sampler.process.drop_rate, 2)
+        0.9
+    """
+    check_flat_data(data)
+    sampler = FrameDropSampler(
+        context_len,
+        drop_rate=drop_rate,
+        process=process,
+        update_interval=update_interval,
+        fixed_mask=fixed_mask,
+        length_weighted=length_weighted,
+        traj_key=traj_key,
+        end_keys=end_keys,
+        mask_key=mask_key,
+        seed=seed,
+    )
+    index = TrajectoryIndex.from_data(data, traj_key, end_keys)
+    data = add_trajectory_keys(data, traj_key=traj_key, end_keys=end_keys, index=index)
+    storage = FrameDropStorage(
+        data,
+        observation_keys=observation_keys,
+        placeholder=placeholder,
+        noise_scale=noise_scale,
+        drop_action=drop_action,
+        drop_next=drop_next,
+    )
+    sampler.prepare(storage)  # trajectory boundaries once, and bad context_len fails here
+    return TensorDictReplayBuffer(
+        storage=storage,
+        sampler=sampler,
+        writer=ImmutableDatasetWriter(),
+        batch_size=batch_size,
+        transform=transform,
+        prefetch=prefetch,
+    )

@@ -1,0 +1,446 @@
+"""FrameDropSampler: context windows over an offline dataset under a train-time drop mask."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Optional, Sequence
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data.replay_buffers.samplers import Sampler
+from torchrl.data.replay_buffers.storages import Storage, TensorStorage
+
+from ..drop import (
+    BernoulliDrop,
+    ConstantDropRate,
+    DropProcess,
+    LinearDropRate,
+    MarkovDrop,
+    as_drop_schedule,
+    drop_spans,
+)
+from .storage import FrameDropStorage, FrameDropWindow
+from .trajectories import DONE_KEYS, TrajectoryIndex
+
+__all__ = ["FrameDropSampler", "MASK_KEY"]
+
+#: Where the validity mask of padded windows goes: the entry that TorchRL losses read with
+#: ``loss_mask_key="auto"`` (and that :class:`~torchrl.data.SliceSampler` writes).
+MASK_KEY = ("collector", "mask")
+
+_STATE_FILE = "frame_drop_sampler.pt"
+
+
+class FrameDropSampler(Sampler):
+    """Samples ``[batch, context_len]`` windows and owns DeFog's train-time drop mask.
+
+    The paper's train-time frame dropping (section 3.2.2, Algorithm 1): one drop draw per
+    transition over the *whole* dataset (trajectory starts always kept), re-drawn every
+    ``update_interval`` sampled batches. The drop span of transition ``i`` is ``i`` minus the
+    index of the last kept transition at or before it, never crossing a trajectory start; the
+    model sees the observation and return-to-go stored at ``i - drop_span[i]``, while actions,
+    timesteps and targets stay true.
+
+    How the pieces fit. This sampler does all of the index arithmetic: it picks windows, keeps
+    the mask and spans as ``[N]`` tensors, and for each batch returns the true flat indices
+    ``[B, K]`` (padded steps repeat the window's last step, so any storage can be read there)
+    with an info dict holding the validity mask (``mask_key``, bool ``[B, K]``) and
+    ``"drop_span"`` (int64 ``[B, K, 1]``, 0 at padding). A TorchRL buffer writes the info into the
+    sample *after* its transforms, so the reading itself is left to
+    :class:`~torchrl_defog.data.FrameDropStorage`: the sampler hands it the window it just drew,
+    and the storage gathers every key once, the dropped keys at the shifted index, zeroes the
+    padding and writes mask and span into the data before any transform runs.
+    :func:`~torchrl_defog.data.make_defog_buffer` wires the two into a
+    :class:`~torchrl.data.TensorDictReplayBuffer`. With a plain ``TensorStorage`` the sampler
+    still works and still reports mask and spans, but observations are not replaced.
+
+    Windows. A window is anchored at its last valid step ``e``: it covers
+    ``[max(trajectory start, e - K + 1), e]`` and is right-padded to ``K`` steps. ``e`` is drawn
+    uniformly over all transitions (trajectories in proportion to their length, the authors'
+    choice; ``length_weighted=True``) or uniformly within a uniformly drawn trajectory
+    (``length_weighted=False``, TorchRL's ``SliceSampler`` choice). So every transition,
+    including a trajectory's last one, ends a window as often as any other, and a window ending at
+    step ``t`` of its trajectory holds exactly the context a policy has at step ``t`` of an
+    episode (padding only happens for the first ``K - 1`` steps of a trajectory). The authors'
+    code instead never samples a trajectory's last step when it is longer than ``K``.
+
+    Args:
+        context_len (int): ``K``, the number of steps of a window.
+
+    Keyword Args:
+        drop_rate (float, DropProcess or schedule, optional): the drop rate of a
+            :class:`~torchrl_defog.BernoulliDrop`, a drop process, or a schedule such as
+            :class:`~torchrl_defog.LinearDropRate` (a callable ``n_draws -> DropProcess``,
+            advanced at every mask draw). Defaults to no dropping (rate 0).
+        process (DropProcess, optional): a drop process (e.g. ``MarkovDrop(0.2, 0.9)``);
+            exclusive with ``drop_rate``.
+        update_interval (int or None): re-draw the mask every this many sampled batches
+            (paper 100, authors' code 500). ``None`` draws it once (fixed mask).
+        fixed_mask (bool): never re-draw the mask after the first draw (the paper's
+            "fixed mask" ablation); same as ``update_interval=None``. Defaults to ``False``.
+        length_weighted (bool): draw trajectories in proportion to their length (default) or
+            uniformly.
+        traj_key (NestedKey): the trajectory id entry of the storage. Defaults to ``"episode"``.
+        end_keys (sequence of NestedKey): done flags used when ``traj_key`` is absent.
+        mask_key (NestedKey): where the validity mask goes. Defaults to
+            ``("collector", "mask")``, which TorchRL losses pick up with ``loss_mask_key="auto"``.
+        seed (int, optional): seeds the sampler's own ``torch.Generator`` (windows, masks and
+            placeholder noise all come from it; the global RNG is never touched after
+            construction). ``None`` draws a seed from the global torch RNG.
+
+    The batch size given to :meth:`sample` (and to the replay buffer) is the number of windows.
+    The sampler's state (mask, generator, counters and drop schedule) is saved by
+    :meth:`state_dict` / :meth:`dumps`, and so by the replay buffer's own methods.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import TensorDictReplayBuffer
+        >>> from torchrl_defog.data import FrameDropSampler, FrameDropStorage
+        >>> n = 100
+        >>> data = TensorDict({
+        ...     "observation": torch.arange(n, dtype=torch.float32).unsqueeze(-1),
+        ...     "return_to_go": torch.zeros(n, 1),
+        ...     "action": torch.zeros(n, 2),
+        ...     "episode": torch.arange(n) // 25,
+        ... }, [n])
+        >>> sampler = FrameDropSampler(8, drop_rate=0.5, update_interval=10, seed=0)
+        >>> rb = TensorDictReplayBuffer(storage=FrameDropStorage(data), sampler=sampler, batch_size=4)
+        >>> batch = rb.sample()
+        >>> batch.shape
+        torch.Size([4, 8])
+        >>> valid = batch["collector", "mask"]
+        >>> obs = batch["observation"].squeeze(-1).long()
+        >>> expected = batch["index"] - batch["drop_span"].squeeze(-1)
+        >>> bool((obs[valid] == expected[valid]).all())
+        True
+    """
+
+    requires_shared_state = True  # the drop mask and the update counter change as it samples
+
+    def __init__(
+        self,
+        context_len: int,
+        *,
+        drop_rate=None,
+        process: Optional[DropProcess] = None,
+        update_interval: Optional[int] = 500,
+        fixed_mask: bool = False,
+        length_weighted: bool = True,
+        traj_key: Optional[NestedKey] = "episode",
+        end_keys: Sequence[NestedKey] = DONE_KEYS,
+        mask_key: NestedKey = MASK_KEY,
+        seed: Optional[int] = None,
+    ):
+        if isinstance(context_len, bool) or not isinstance(context_len, int) or context_len < 1:
+            raise ValueError(f"context_len must be an integer >= 1, got {context_len!r}")
+        self.context_len = context_len
+        self.length_weighted = bool(length_weighted)
+        self.traj_key = traj_key
+        self.end_keys = tuple(end_keys)
+        self.mask_key = mask_key
+        self.set_update_interval(None if fixed_mask else update_interval)
+        self._schedule = _make_schedule(drop_rate, process)
+        if seed is None:
+            seed = int(torch.randint(0, 2**62, ()).item())
+        self.seed = int(seed)
+        self.generator = torch.Generator().manual_seed(self.seed)
+        self._traj: Optional[TrajectoryIndex] = None
+        self._dropped: Optional[torch.Tensor] = None
+        self._span: Optional[torch.Tensor] = None
+        self._process: Optional[DropProcess] = None
+        self._noise_seed = 0
+        self._num_draws = 0  # masks drawn so far
+        self._schedule_step = 0  # draws since the schedule was (re)set
+        self._since_draw = 0  # batches sampled since the last draw
+        self._num_batches = 0  # batches sampled in total
+        self._force_redraw = False
+
+    # -- configuration between training stages ------------------------------------------
+    def set_update_interval(self, update_interval: Optional[int]) -> None:
+        """Re-draw every ``update_interval`` batches from now on (``None``: fixed mask)."""
+        if update_interval is not None and (
+            isinstance(update_interval, bool) or not isinstance(update_interval, int) or update_interval < 1
+        ):
+            raise ValueError(f"update_interval must be an integer >= 1 or None, got {update_interval!r}")
+        self.update_interval = update_interval
+
+    def set_process(self, process: DropProcess) -> None:
+        """Use ``process`` from now on; the next sampled batch uses a freshly drawn mask."""
+        self.set_drop_rate(process=process)
+
+    def set_drop_rate(self, drop_rate=None, *, process: Optional[DropProcess] = None) -> None:
+        """Change the drop rate, process or schedule (as in the constructor) without rebuilding.
+
+        A schedule restarts from its first value. The mask is re-drawn on the next sample.
+        """
+        self._schedule = _make_schedule(drop_rate, process)
+        self._schedule_step = 0
+        self.request_redraw()
+
+    def request_redraw(self) -> None:
+        """Draw a new mask before the next batch (the update counter restarts there)."""
+        self._force_redraw = True
+
+    # -- read-only views -----------------------------------------------------------------
+    @property
+    def process(self) -> Optional[DropProcess]:
+        """The drop process of the current mask (``None`` before the first draw)."""
+        return self._process
+
+    @property
+    def drop_mask(self) -> Optional[torch.Tensor]:
+        """bool ``[N]``: True where a transition is dropped under the current mask."""
+        return self._dropped
+
+    @property
+    def drop_span(self) -> Optional[torch.Tensor]:
+        """int64 ``[N]``: the drop span of every transition under the current mask."""
+        return self._span
+
+    @property
+    def trajectories(self) -> Optional[TrajectoryIndex]:
+        return self._traj
+
+    @property
+    def num_draws(self) -> int:
+        """Number of masks drawn so far."""
+        return self._num_draws
+
+    @property
+    def num_batches(self) -> int:
+        """Number of batches sampled so far."""
+        return self._num_batches
+
+    @property
+    def noise_seed(self) -> int:
+        """Seed of the placeholder noise of the current mask (drawn with it)."""
+        return self._noise_seed
+
+    # -- sampling ------------------------------------------------------------------------
+    def prepare(self, storage: Storage) -> TrajectoryIndex:
+        """Compute (once) the trajectory boundaries of ``storage`` and check ``context_len``."""
+        n = len(storage)
+        if self._traj is not None and self._traj.num_transitions == n:
+            return self._traj
+        data = _stored_data(storage)
+        if n == 0:
+            raise RuntimeError("FrameDropSampler cannot sample from an empty storage")
+        traj = TrajectoryIndex.from_data(data, self.traj_key, self.end_keys)
+        if self.context_len > traj.max_length:
+            raise ValueError(
+                f"context_len={self.context_len} is longer than every trajectory of the data "
+                f"(longest: {traj.max_length} steps over {traj.num_trajectories} trajectories)"
+            )
+        self._traj = traj
+        if self._dropped is not None and self._dropped.numel() != n:
+            if self._span is None:  # a loaded mask that does not fit this storage
+                raise ValueError(
+                    f"the loaded drop mask covers {self._dropped.numel()} transitions but the "
+                    f"storage holds {n}: it was saved with another dataset"
+                )
+            self._dropped = self._span = None  # the data changed: draw a new mask
+        if self._dropped is not None:
+            self._span = drop_spans(self._dropped, traj.traj_start)
+        return traj
+
+    def set_drop_mask(self, dropped: torch.Tensor) -> None:
+        """Use a given mask (bool ``[N]``) until the next re-draw; trajectory starts stay kept."""
+        if self._traj is None:
+            raise RuntimeError("call prepare(storage) (or sample once) before set_drop_mask()")
+        dropped = torch.as_tensor(dropped)
+        if dropped.dtype != torch.bool or dropped.shape != self._traj.traj_start.shape:
+            raise ValueError(
+                f"drop mask must be a bool tensor of shape {tuple(self._traj.traj_start.shape)}, "
+                f"got {dropped.dtype} {tuple(dropped.shape)}"
+            )
+        self._dropped = dropped & ~self._traj.traj_start
+        self._span = drop_spans(self._dropped, self._traj.traj_start)
+
+    def _needs_draw(self) -> bool:
+        return (
+            self._dropped is None
+            or self._force_redraw
+            or (self.update_interval is not None and self._since_draw >= self.update_interval)
+        )
+
+    def draw_mask(self) -> None:
+        """Draw a new drop mask now (the update counter restarts); needs :meth:`prepare` first."""
+        if self._traj is None:
+            raise RuntimeError("call prepare(storage) (or sample once) before draw_mask()")
+        process = self._schedule(self._schedule_step)
+        if not isinstance(process, DropProcess):
+            raise TypeError(
+                f"the drop-rate schedule must return a DropProcess, got {type(process).__name__}"
+            )
+        traj_start = self._traj.traj_start
+        self._dropped = process.sample_mask(traj_start, self.generator)
+        self._span = drop_spans(self._dropped, traj_start)
+        self._noise_seed = int(torch.randint(0, 2**62, (), generator=self.generator))
+        self._process = process
+        self._num_draws += 1
+        self._schedule_step += 1
+        self._since_draw = 0
+        self._force_redraw = False
+
+    def sample(self, storage: Storage, batch_size: int) -> tuple[torch.Tensor, dict]:
+        if isinstance(batch_size, bool) or int(batch_size) < 1:
+            raise ValueError(f"batch_size (number of windows) must be >= 1, got {batch_size!r}")
+        traj = self.prepare(storage)
+        if self._needs_draw():
+            self.draw_mask()
+        index, mask = self._windows(traj, int(batch_size))
+        span = self._span[index].masked_fill_(~mask, 0)
+        self._since_draw += 1
+        self._num_batches += 1
+        if isinstance(storage, FrameDropStorage):
+            storage._pending = FrameDropWindow(
+                index=index, read_index=index - span, drop_span=span, mask=mask, sampler=self
+            )
+        return index, {self.mask_key: mask, "drop_span": span.unsqueeze(-1)}
+
+    def _windows(self, traj: TrajectoryIndex, batch_size: int):
+        g = self.generator
+        if self.length_weighted:
+            end = torch.randint(traj.num_transitions, (batch_size,), generator=g)
+        else:
+            which = torch.randint(traj.num_trajectories, (batch_size,), generator=g)
+            length = traj.lengths[which]
+            offset = (torch.rand(batch_size, generator=g) * length).long()
+            end = traj.starts[which] + torch.minimum(offset, length - 1)
+        end = end.unsqueeze(1)
+        first = torch.maximum(traj.start_of[end], end - (self.context_len - 1))
+        index = first + torch.arange(self.context_len)
+        mask = index <= end
+        return torch.minimum(index, end), mask
+
+    def window_for(self, index: torch.Tensor) -> Optional[FrameDropWindow]:
+        """The frame-drop reading of arbitrary true indices (all treated as valid)."""
+        if self._span is None:
+            return None
+        index = torch.as_tensor(index, dtype=torch.long)
+        span = self._span[index]
+        return FrameDropWindow(index=index, read_index=index - span, drop_span=span, mask=None, sampler=self)
+
+    # -- Sampler contract ----------------------------------------------------------------
+    def extend(self, index: torch.Tensor) -> None:
+        self._traj = None  # boundaries are recomputed (and the mask re-drawn) at the next sample
+
+    def add(self, index: int) -> None:
+        self._traj = None
+
+    def _empty(self):
+        self._traj = None
+        self._dropped = self._span = None
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "drop_mask": None if self._dropped is None else self._dropped.clone(),
+            "generator_state": self.generator.get_state(),
+            "seed": self.seed,
+            "noise_seed": self._noise_seed,
+            "num_draws": self._num_draws,
+            "schedule_step": self._schedule_step,
+            "since_draw": self._since_draw,
+            "num_batches": self._num_batches,
+            "force_redraw": self._force_redraw,
+            "update_interval": self.update_interval,
+            "process": _process_to_state(self._process),
+            "schedule": _schedule_to_state(self._schedule),
+        }
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.generator.set_state(state_dict["generator_state"])
+        self.seed = int(state_dict["seed"])
+        self._dropped = state_dict["drop_mask"]
+        self._span = None
+        if self._dropped is not None and self._traj is not None:
+            if self._dropped.numel() != self._traj.num_transitions:
+                self._traj = None  # checked against the storage at the next sample
+            else:
+                self._span = drop_spans(self._dropped, self._traj.traj_start)
+        self._noise_seed = int(state_dict["noise_seed"])
+        self._num_draws = int(state_dict["num_draws"])
+        self._schedule_step = int(state_dict["schedule_step"])
+        self._since_draw = int(state_dict["since_draw"])
+        self._num_batches = int(state_dict["num_batches"])
+        self._force_redraw = bool(state_dict["force_redraw"])
+        self.update_interval = state_dict["update_interval"]
+        self._process = _process_from_state(state_dict["process"])
+        schedule = _schedule_from_state(state_dict["schedule"])
+        if schedule is not None:  # a custom callable schedule is not saved: keep the current one
+            self._schedule = schedule
+
+    def dumps(self, path):
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        torch.save(self.state_dict(), path / _STATE_FILE)
+
+    def loads(self, path):
+        self.load_state_dict(torch.load(Path(path) / _STATE_FILE, weights_only=True))
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(context_len={self.context_len}, process={self._process or self._schedule}, "
+            f"update_interval={self.update_interval}, length_weighted={self.length_weighted}, "
+            f"num_draws={self._num_draws}, num_batches={self._num_batches})"
+        )
+
+
+def _stored_data(storage: Storage):
+    data = getattr(storage, "_storage", None)
+    if not isinstance(storage, TensorStorage) or not isinstance(data, TensorDictBase):
+        raise TypeError(
+            f"FrameDropSampler needs a TensorStorage holding a TensorDict (e.g. FrameDropStorage), "
+            f"got {type(storage).__name__}"
+        )
+    if len(storage) != data.shape[0]:
+        data = data[: len(storage)]
+    return data
+
+
+def _make_schedule(drop_rate, process):
+    if process is not None and drop_rate is not None:
+        raise ValueError(
+            f"give drop_rate or process, not both (got drop_rate={drop_rate!r}, process={process!r})"
+        )
+    if process is not None:
+        if not isinstance(process, DropProcess):
+            raise TypeError(
+                f"process must be a DropProcess (e.g. BernoulliDrop, MarkovDrop), got {type(process).__name__}"
+            )
+        return ConstantDropRate(process)
+    return as_drop_schedule(0.0 if drop_rate is None else drop_rate)
+
+
+def _process_to_state(process):
+    if isinstance(process, BernoulliDrop):
+        return {"type": "bernoulli", "p": process.p}
+    if isinstance(process, MarkovDrop):
+        return {"type": "markov", "p_keep_to_drop": process.p_keep_to_drop, "p_drop_to_drop": process.p_drop_to_drop}
+    return None
+
+
+def _process_from_state(state):
+    if state is None:
+        return None
+    if state["type"] == "bernoulli":
+        return BernoulliDrop(state["p"])
+    return MarkovDrop(state["p_keep_to_drop"], state["p_drop_to_drop"])
+
+
+def _schedule_to_state(schedule):
+    if isinstance(schedule, LinearDropRate):
+        return {"type": "linear", "start": schedule.start, "end": schedule.end, "n_updates": schedule.n_updates}
+    if isinstance(schedule, ConstantDropRate):
+        process = _process_to_state(schedule.process)
+        return None if process is None else {"type": "constant", "process": process}
+    return None
+
+
+def _schedule_from_state(state):
+    if state is None:
+        return None
+    if state["type"] == "linear":
+        return LinearDropRate(state["start"], state["end"], state["n_updates"])
+    return ConstantDropRate(_process_from_state(state["process"]))

@@ -1,0 +1,248 @@
+"""FrameDropStorage: a TensorStorage that reads dropped frames where the drop mask says so."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Optional, Sequence
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data.replay_buffers.storages import TensorStorage
+
+from ..drop import counter_uniform
+from .trajectories import check_flat_data
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .sampler import FrameDropSampler
+
+__all__ = ["FrameDropStorage", "FrameDropWindow", "PLACEHOLDERS"]
+
+#: What a dropped frame is replaced with (the paper's Appendix C.2 ablations).
+PLACEHOLDERS = ("last", "zeros", "noise")
+
+
+@dataclass
+class FrameDropWindow:
+    """One batch of windows drawn by a :class:`FrameDropSampler`, as the storage reads it.
+
+    ``index`` holds the true flat indices (padded steps repeat the window's last step),
+    ``read_index = index - drop_span`` where the dropped keys are read, ``drop_span`` is 0 at
+    padded steps, and ``mask`` (``None``: all valid) marks the real steps.
+    """
+
+    index: torch.Tensor
+    read_index: torch.Tensor
+    drop_span: torch.Tensor
+    mask: Optional[torch.Tensor]
+    sampler: "FrameDropSampler"
+
+
+class FrameDropStorage(TensorStorage):
+    """A :class:`~torchrl.data.TensorStorage` over a flat dataset that serves frame-dropped reads.
+
+    It pairs with :class:`~torchrl_defog.data.FrameDropSampler`, which decides which frames are
+    dropped and hands over each batch of windows it draws. For such a batch, :meth:`get` gathers
+    every key exactly once: the observation and return-to-go at ``index - drop_span`` (the last
+    delivered frame), all other keys (action, timestep, ``"next"`` entries, ...) at the true
+    index. It then applies the placeholder, zeroes the right padding and writes ``"drop_span"``
+    (int64 ``[..., 1]``), ``"frame_dropped"`` (bool ``[..., 1]``) and the sampler's validity mask
+    into the data, so that the replay buffer's transforms, which run before the sampler's info is
+    written into the sample, already see them.
+
+    Other integer-tensor indices (``rb.storage[torch.tensor([...])]``) get the same dropped view
+    under the sampler's current mask, all steps valid; integers and slices (``storage[:]``) read
+    the raw dataset.
+
+    Args:
+        storage (TensorDictBase): the flat dataset ``[N]``.
+
+    Keyword Args:
+        observation_keys (sequence of NestedKey): the frame entries that are dropped.
+            Defaults to ``("observation",)``.
+        return_to_go_key (NestedKey): dropped like the observation. Defaults to ``"return_to_go"``.
+        placeholder (str): what a dropped frame becomes: ``"last"`` (default, the last delivered
+            frame, as in the paper), ``"zeros"`` (observation and return-to-go zeroed), or
+            ``"noise"``: the last delivered observation plus Gaussian noise fitted to the
+            dataset's step-to-step changes ``next_obs - obs`` (mean ``mu``, std ``sigma`` per
+            feature), added up over the span: ``N(k mu, k sigma^2) * noise_scale`` for span
+            ``k``; the return-to-go stays the last delivered one. The noise is a pure function
+            of the mask draw and the transition index: fixed while the mask is.
+        noise_scale (float): scale of the ``"noise"`` placeholder (the paper tries 0.1 and 0.5).
+        drop_action (bool): also drop the action input (the paper's "drop action" ablation): the
+            sample's ``action_key`` then holds the last delivered action (zeros with
+            ``placeholder="zeros"``) and the true action moves to ``action_target_key`` (point the
+            loss there, e.g. ``DTLoss.set_keys(action_target="action_target")``).
+        drop_next (bool): also give ``("next", observation)`` as the agent sees it: the next
+            frame, or the held frame when step ``i + 1`` is dropped, with
+            ``("next", "drop_span")`` / ``("next", "frame_dropped")``. A trajectory's final next
+            observation counts as delivered. Used for transition-level learners (TD3+BC masked).
+        device: the storage device. Defaults to CPU.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_defog.data import FrameDropStorage
+        >>> data = TensorDict({"observation": torch.zeros(10, 3), "return_to_go": torch.zeros(10, 1),
+        ...                    "episode": torch.zeros(10, dtype=torch.long)}, [10])
+        >>> storage = FrameDropStorage(data, placeholder="zeros")
+        >>> len(storage), storage.placeholder
+        (10, 'zeros')
+    """
+
+    def __init__(
+        self,
+        storage: TensorDictBase,
+        *,
+        observation_keys: Sequence[NestedKey] = ("observation",),
+        return_to_go_key: NestedKey = "return_to_go",
+        placeholder: str = "last",
+        noise_scale: float = 1.0,
+        drop_action: bool = False,
+        action_key: NestedKey = "action",
+        action_target_key: NestedKey = "action_target",
+        drop_next: bool = False,
+        device="cpu",
+    ):
+        check_flat_data(storage, "storage")
+        super().__init__(storage, device=device)
+        self.observation_keys = tuple(observation_keys)
+        self.return_to_go_key = return_to_go_key
+        self.drop_action = bool(drop_action)
+        self.action_key = action_key
+        self.action_target_key = action_target_key
+        self.drop_next = bool(drop_next)
+        required = [*self.observation_keys, return_to_go_key]
+        if self.drop_action:
+            required.append(action_key)
+        if self.drop_next:
+            required += [("next", k) if isinstance(k, str) else ("next", *k) for k in self.observation_keys]
+        missing = [k for k in required if storage.get(k, None) is None]
+        if missing:
+            raise KeyError(
+                f"FrameDropStorage: the data lacks {missing}; found keys "
+                f"{sorted(map(str, storage.keys(True, True)))}"
+            )
+        self._noise_stats = None
+        self.set_placeholder(placeholder, noise_scale)
+        self._pending: Optional[FrameDropWindow] = None
+        self.sampler: Optional["FrameDropSampler"] = None
+
+    def set_placeholder(self, placeholder: str, noise_scale: Optional[float] = None) -> None:
+        """Change the placeholder of dropped frames (and the noise scale) between stages."""
+        if placeholder not in PLACEHOLDERS:
+            raise ValueError(f"placeholder must be one of {PLACEHOLDERS}, got {placeholder!r}")
+        if noise_scale is not None:
+            noise_scale = float(noise_scale)
+            if not math.isfinite(noise_scale) or noise_scale < 0:
+                raise ValueError(f"noise_scale must be a finite number >= 0, got {noise_scale!r}")
+            self.noise_scale = noise_scale
+        if placeholder == "noise" and self._noise_stats is None:
+            self._noise_stats = {k: self._step_change_stats(k) for k in self.observation_keys}
+        self.placeholder = placeholder
+
+    def _step_change_stats(self, key):
+        next_key = ("next", key) if isinstance(key, str) else ("next", *key)
+        obs, nxt = self._storage.get(key), self._storage.get(next_key, None)
+        if nxt is None:
+            raise KeyError(f"placeholder='noise' needs {next_key!r} to measure step-to-step changes")
+        total = torch.zeros(obs.shape[1:], dtype=torch.float64)
+        total_sq = torch.zeros_like(total)
+        n = obs.shape[0]
+        for lo in range(0, n, 1 << 16):  # chunked: image observations would not fit twice
+            d = nxt[lo : lo + (1 << 16)].double() - obs[lo : lo + (1 << 16)].double()
+            total += d.sum(0)
+            total_sq += d.square().sum(0)
+        mean = total / n
+        std = (total_sq / n - mean.square()).clamp_min(0).sqrt()
+        return mean.to(torch.float32), std.to(torch.float32)
+
+    # -- reading -------------------------------------------------------------------------
+    def get(self, index):
+        pending, self._pending = self._pending, None
+        if not isinstance(index, torch.Tensor) or index.dtype == torch.bool:
+            return super().get(index)
+        if pending is not None and pending.index is index:
+            window = pending
+            self.sampler = pending.sampler
+        elif self.sampler is not None and self.sampler.drop_span is not None:
+            window = self.sampler.window_for(index)
+        else:
+            return super().get(index)
+        return self._read(window)
+
+    def _src(self):
+        if self._is_full:
+            return self._storage
+        return self._storage[: self._len_along_dim0]
+
+    def _read(self, window: FrameDropWindow):
+        src = self._src()
+        held_keys = [*self.observation_keys, self.return_to_go_key]
+        if self.drop_action:
+            held_keys.append(self.action_key)
+        out = src.exclude(*held_keys[:-1] if self.drop_action else held_keys)[window.index]
+        held = src.select(*held_keys)[window.read_index]
+        span = window.drop_span
+        dropped = span > 0
+        if self.drop_action:
+            out.rename_key_(self.action_key, self.action_target_key)
+        if self.drop_next:
+            self._next_frames(out, held, window)
+        for key in held_keys:
+            held.set(key, self._placeholder(key, held.get(key), window.index, span, dropped))
+        out.update(held)
+        if window.mask is not None and not bool(window.mask.all()):
+            out[~window.mask] = 0
+        out.set("drop_span", span.unsqueeze(-1))
+        out.set("frame_dropped", dropped.unsqueeze(-1))
+        if window.mask is not None:
+            out.set(window.sampler.mask_key, window.mask)
+        return out
+
+    def _placeholder(self, key, value, index, span, dropped):
+        if self.placeholder == "last" or (key not in self.observation_keys and self.placeholder == "noise"):
+            return value
+        cond = dropped.view(dropped.shape + (1,) * (value.ndim - dropped.ndim))
+        if self.placeholder == "zeros":
+            return torch.where(cond, torch.zeros((), dtype=value.dtype), value)
+        return value + self._noise(key, index, span, value)
+
+    def _noise(self, key, index, span, value):
+        """``noise_scale * N(k mu, k sigma^2)`` per frame: a pure function of (mask draw, index)."""
+        mean, std = self._noise_stats[key]
+        feat = value.shape[index.ndim :]
+        d = max(1, math.prod(feat))
+        seed = self._current_noise_seed() + self.observation_keys.index(key)  # one stream per key
+        stream = torch.arange(d, dtype=torch.int64)
+        counter = index.unsqueeze(-1)
+        u1 = counter_uniform(seed, 2 * stream, counter)
+        u2 = counter_uniform(seed, 2 * stream + 1, counter)
+        z = torch.sqrt(-2.0 * torch.log1p(-u1)) * torch.cos(2.0 * math.pi * u2)
+        z = z.view(*index.shape, *feat)
+        k = span.to(value.dtype).view(span.shape + (1,) * len(feat))
+        return (self.noise_scale * (k * mean + k.sqrt() * std * z)).to(value.dtype)
+
+    def _current_noise_seed(self) -> int:
+        return 0 if self.sampler is None else self.sampler.noise_seed
+
+    def _next_frames(self, out, held, window: FrameDropWindow):
+        """The next observation as the agent sees it (``drop_next=True``)."""
+        sampler = window.sampler
+        n = sampler.drop_mask.numel()
+        nxt = window.index + 1
+        nxt_c = nxt.clamp_max(n - 1)
+        next_dropped = (nxt < n) & sampler.drop_mask[nxt_c] & ~sampler.trajectories.traj_start[nxt_c]
+        next_span = torch.where(next_dropped, window.drop_span + 1, torch.zeros_like(window.drop_span))
+        for key in self.observation_keys:
+            next_key = ("next", key) if isinstance(key, str) else ("next", *key)
+            frame = self._placeholder(key, held.get(key), nxt, next_span, next_dropped)
+            cond = next_dropped.view(next_dropped.shape + (1,) * (frame.ndim - next_dropped.ndim))
+            out.set(next_key, torch.where(cond, frame, out.get(next_key)))
+        out.set(("next", "drop_span"), next_span.unsqueeze(-1))
+        out.set(("next", "frame_dropped"), next_dropped.unsqueeze(-1))
+
+    def __getstate__(self):
+        state = super().__getstate__()
+        state["_pending"] = None
+        return state
