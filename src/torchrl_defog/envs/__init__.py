@@ -1,1 +1,4 @@
-"""torchrl_defog.envs"""
+"""torchrl_defog.envs: the env side of frame dropping (FrameDropTransform) and env factories."""
+from .frame_drop import FrameDropTransform
+
+__all__ = ["FrameDropTransform"]
