@@ -48,8 +48,12 @@ def index_coded(lengths, obs_dim=2, with_keys=True):
     return td
 
 
-def check_batch(batch, sampler, context_len):
-    """Every invariant of a frame-dropped batch of an index-coded dataset."""
+def check_batch(batch, sampler, context_len, current_mask=True):
+    """Every invariant of a frame-dropped batch of an index-coded dataset.
+
+    ``current_mask=False`` skips comparing spans with the sampler's current mask (a prefetched
+    batch may have been drawn under the previous one).
+    """
     traj = sampler.trajectories
     mask = batch[MASK]
     index = batch["index"]
@@ -70,7 +74,8 @@ def check_batch(batch, sampler, context_len):
     assert (batch["action"][v].squeeze(-1) == -iv.float()).all()
     assert (batch["timestep"][v].squeeze(-1) == iv - traj.start_of[iv]).all()
     assert (batch["next", "observation"][v] == (iv + 1).unsqueeze(-1).float()).all()
-    assert (sv == sampler.drop_span[iv]).all()
+    if current_mask:
+        assert (sv == sampler.drop_span[iv]).all()
     assert (sv[traj.traj_start[iv]] == 0).all()  # span 0 at trajectory starts
     assert (read >= traj.start_of[iv]).all()  # never crosses a start
     assert (batch["frame_dropped"].squeeze(-1)[v] == (sv > 0)).all()

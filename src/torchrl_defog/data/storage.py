@@ -106,6 +106,7 @@ class FrameDropStorage(TensorStorage):
     ):
         check_flat_data(storage, "storage")
         super().__init__(storage, device=device)
+        self._set_last_cursor(storage.shape[0] - 1)  # pre-filled: dumps() saves all of it
         self.observation_keys = tuple(observation_keys)
         self.return_to_go_key = return_to_go_key
         self.drop_action = bool(drop_action)

@@ -1,0 +1,272 @@
+"""TD3+BC trained on a frame-dropped dataset: the "TD3+BC masked" baseline of DeFog (Appendix C.1).
+
+The paper asks whether train-time frame dropping alone (without a Decision Transformer and its
+drop-span embedding) makes an offline agent robust: it trains TD3+BC (Fujimoto & Gu, 2021) on
+a dataset masked at 50%. Here the same replay buffer that feeds DeFog
+(:func:`torchrl_defog.data.make_defog_buffer`) feeds TorchRL's stock ``TD3BCLoss``.
+
+What the agent sees. TD3+BC learns from transitions, so the buffer serves windows of one step
+(``context_len=1``, squeezed to a batch of transitions) with ``drop_next=True``:
+
+- ``observation``: the frame the agent has at step t, i.e. the last delivered one
+  (stored at ``t - drop_span[t]``);
+- ``("next", "observation")``: the frame it has at step t + 1: the true next frame when
+  frame t + 1 is delivered, otherwise the same held frame. Both ends of the transition are the
+  agent's view, under the same drop mask, which is what a TD target needs: the critic
+  bootstraps from what the actor will see at t + 1. (A trajectory's final next frame counts as
+  delivered.)
+- ``action``, ``("next", "reward")``, ``("next", "done")``: true; the agent still acts and
+  collects reward at every step.
+
+The drop mask is re-drawn every ``update_interval`` batches, as for DeFog. Evaluation (optional)
+runs the policy in the real environment under random frame dropping with
+:class:`~torchrl_defog.FrameDropTransform`, sweeping test drop rates.
+
+Run: ``python examples/td3bc_masked.py --steps 50`` (synthetic Hopper-shaped data, seconds), or
+``python examples/td3bc_masked.py --dataset defog/hopper/medium-v0 --steps 100000 --eval-episodes 10``
+(any Minari dataset readable by :func:`torchrl_defog.data.load_dataset`).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+from dataclasses import dataclass, field
+
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.data import Bounded
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import Actor, ValueOperator
+from torchrl.objectives import SoftUpdate, TD3BCLoss
+
+from torchrl_defog.data import make_defog_buffer
+
+
+@dataclass
+class Args:
+    dataset: str = "synthetic"
+    """Minari dataset id or path (read with ``torchrl_defog.data.load_dataset``), or
+    ``"synthetic"`` for a random Hopper-shaped dataset (smoke tests only: nothing to learn)."""
+    env: str = "Hopper-v5"
+    """Gymnasium env for evaluation (its spaces must match the dataset)."""
+    steps: int = 100_000
+    """Gradient steps (critic updates)."""
+    batch_size: int = 256
+    """Transitions per batch."""
+    drop_rate: float = 0.5
+    """Train-time drop rate of the dataset mask (the paper uses 50% for this baseline)."""
+    update_interval: int = 500
+    """Re-draw the drop mask every this many batches."""
+    hidden: int = 256
+    """Width of the two hidden layers of actor and critics."""
+    actor_lr: float = 3e-4
+    """Adam learning rate of the actor."""
+    critic_lr: float = 3e-4
+    """Adam learning rate of the critics."""
+    gamma: float = 0.99
+    """Discount factor."""
+    tau: float = 0.005
+    """Polyak rate of the target networks."""
+    policy_noise: float = 0.2
+    """Std of the target policy smoothing noise (times the action scale)."""
+    noise_clip: float = 0.5
+    """Clip of the target policy smoothing noise."""
+    policy_freq: int = 2
+    """Actor and target updates once every this many critic updates (TD3's delay)."""
+    alpha: float = 2.5
+    """TD3+BC's weight of the Q term against behaviour cloning."""
+    eval_episodes: int = 0
+    """Episodes per test drop rate after training (0: no evaluation)."""
+    eval_drop_rates: list = field(default_factory=lambda: [0.0, 0.5, 0.8])
+    """Test drop rates of the evaluation sweep."""
+    eval_max_steps: int = 1000
+    """Step limit of an evaluation episode."""
+    log_every: int = 1000
+    """Print losses every this many steps."""
+    seed: int = 0
+    """Seeds the buffer (windows, masks), the networks and the evaluation."""
+    synthetic_size: int = 5000
+    """Transitions of the synthetic dataset."""
+    threads: int = 0
+    """torch CPU threads (0: torch's default). Small MLPs run fastest on 1."""
+
+
+def synthetic_dataset(n: int, obs_dim: int = 11, act_dim: int = 3, episode_len: int = 100, seed: int = 0):
+    """A random TED dataset of Hopper's shape: random-walk observations, actions in [-1, 1]."""
+    g = torch.Generator().manual_seed(seed)
+    steps = torch.randn(n + 1, obs_dim, generator=g) * 0.1
+    walk = steps.cumsum(0)
+    last = (torch.arange(n) % episode_len == episode_len - 1) | (torch.arange(n) == n - 1)
+    return TensorDict(
+        {
+            "observation": walk[:-1],
+            "action": torch.rand(n, act_dim, generator=g) * 2 - 1,
+            "episode": torch.arange(n) // episode_len,
+            "next": {
+                "observation": walk[1:],
+                "reward": torch.rand(n, 1, generator=g),
+                "done": last.unsqueeze(-1),
+                "terminated": torch.zeros(n, 1, dtype=torch.bool),
+                "truncated": last.unsqueeze(-1),
+            },
+        },
+        [n],
+    )
+
+
+class Normalize(nn.Module):
+    """Standardises observations with the dataset's statistics (TD3+BC's state normalisation)."""
+
+    def __init__(self, mean: torch.Tensor, std: torch.Tensor):
+        super().__init__()
+        self.register_buffer("mean", mean)
+        self.register_buffer("std", std)
+
+    def forward(self, obs):
+        return (obs - self.mean) / self.std
+
+
+def mlp(in_dim: int, out_dim: int, hidden: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Linear(in_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, out_dim)
+    )
+
+
+class Critic(nn.Module):
+    def __init__(self, norm: Normalize, obs_dim: int, act_dim: int, hidden: int):
+        super().__init__()
+        self.norm, self.net = norm, mlp(obs_dim + act_dim, 1, hidden)
+
+    def forward(self, obs, action):
+        return self.net(torch.cat([self.norm(obs), action], -1))
+
+
+class Affine(nn.Module):
+    """Maps tanh's [-1, 1] to the action bounds."""
+
+    def __init__(self, scale: torch.Tensor, loc: torch.Tensor):
+        super().__init__()
+        self.register_buffer("scale", scale)
+        self.register_buffer("loc", loc)
+
+    def forward(self, x):
+        return x * self.scale + self.loc
+
+
+def evaluate(actor, args: Args) -> dict:
+    """Mean return per test drop rate, the policy acting on the frames it is delivered."""
+    from torchrl.envs import Compose, DoubleToFloat, GymEnv, TransformedEnv
+
+    from torchrl_defog import FrameDropTransform
+
+    results = {}
+    for rate in args.eval_drop_rates:
+        env = TransformedEnv(GymEnv(args.env), Compose(DoubleToFloat(), FrameDropTransform(rate, seed=args.seed)))
+        env.set_seed(args.seed)
+        returns = []
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            for _ in range(args.eval_episodes):
+                td = env.rollout(args.eval_max_steps, actor)  # one env: stops at its own done
+                returns.append(td["next", "reward"].sum().item())
+        env.close()
+        results[rate] = sum(returns) / len(returns)
+        print(f"eval drop rate {rate:.1f}: mean return {results[rate]:.1f} over {len(returns)} episodes")
+    return results
+
+
+def main(args: Args) -> dict:
+    torch.manual_seed(args.seed)
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
+
+    # -- data: the DeFog buffer, one-step windows, next frame as the agent sees it ---------
+    if args.dataset == "synthetic":
+        data = synthetic_dataset(args.synthetic_size, seed=args.seed)
+    else:
+        from torchrl_defog.data import load_dataset
+
+        data = load_dataset(args.dataset)
+    rb = make_defog_buffer(
+        data,
+        context_len=1,
+        batch_size=args.batch_size,
+        drop_rate=args.drop_rate,
+        update_interval=args.update_interval,
+        drop_next=True,
+        seed=args.seed,
+    )
+    obs, act = data["observation"], data["action"]
+    obs_dim, act_dim = obs.shape[-1], act.shape[-1]
+    low, high = act.min(0).values.floor(), act.max(0).values.ceil()  # [-1, 1] for MuJoCo data
+    norm = Normalize(obs.mean(0), obs.std(0).clamp_min(1e-3))
+
+    # -- networks: deterministic tanh actor, twin critics (TorchRL builds the second) -------
+    spec = Bounded(low, high, (act_dim,))
+    actor_net = nn.Sequential(norm, mlp(obs_dim, act_dim, args.hidden), nn.Tanh())
+    scale, loc = (high - low) / 2, (high + low) / 2
+    actor = Actor(
+        nn.Sequential(actor_net, Affine(scale, loc)), in_keys=["observation"], out_keys=["action"], spec=spec
+    )
+    critic = ValueOperator(Critic(norm, obs_dim, act_dim, args.hidden), in_keys=["observation", "action"])
+
+    # -- loss, target networks, optimisers -----------------------------------------------
+    loss_fn = TD3BCLoss(
+        actor,
+        critic,
+        action_spec=spec,
+        policy_noise=args.policy_noise,
+        noise_clip=args.noise_clip,
+        alpha=args.alpha,
+        loss_function="l2",
+    )
+    loss_fn.make_value_estimator(gamma=args.gamma)
+    target_update = SoftUpdate(loss_fn, tau=args.tau)
+    actor_opt = torch.optim.Adam(loss_fn.actor_network_params.values(True, True), lr=args.actor_lr)
+    critic_opt = torch.optim.Adam(loss_fn.qvalue_network_params.values(True, True), lr=args.critic_lr)
+
+    # -- training loop -----------------------------------------------------------------------
+    t0 = time.perf_counter()
+    log = {}
+    for step in range(1, args.steps + 1):
+        batch = rb.sample().squeeze(1)  # [B, 1] windows -> [B] transitions
+        loss_q, _ = loss_fn.qvalue_loss(batch)
+        critic_opt.zero_grad()
+        loss_q.backward()
+        critic_opt.step()
+        log["loss_qvalue"] = loss_q.item()
+        if step % args.policy_freq == 0:
+            loss_pi, meta = loss_fn.actor_loss(batch)  # -lambda Q(s, pi(s)) + BC, after the critic step
+            actor_opt.zero_grad()
+            loss_pi.backward()
+            actor_opt.step()
+            target_update.step()
+            log.update(loss_actor=loss_pi.item(), bc_loss=meta["bc_loss"].item())
+        if step % args.log_every == 0 or step == args.steps:
+            print(
+                f"step {step}: critic {log['loss_qvalue']:.4f}  actor {log.get('loss_actor', float('nan')):.4f}  "
+                f"bc {log.get('bc_loss', float('nan')):.4f}  masks drawn {rb.sampler.num_draws}  "
+                f"({time.perf_counter() - t0:.1f}s)"
+            )
+    result = {"losses": log, "mask_draws": rb.sampler.num_draws, "actor": actor}
+    if args.eval_episodes > 0:
+        result["eval"] = evaluate(actor, args)
+    return result
+
+
+def parse_args(argv=None) -> Args:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    for f in dataclasses.fields(Args):
+        flag = "--" + f.name.replace("_", "-")
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        if isinstance(default, list):
+            parser.add_argument(flag, type=float, nargs="+", default=default)
+        else:
+            parser.add_argument(flag, type=type(default), default=default)
+    return Args(**vars(parser.parse_args(argv)))
+
+
+if __name__ == "__main__":
+    main(parse_args())
