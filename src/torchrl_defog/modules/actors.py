@@ -218,6 +218,8 @@ def make_defog_policy(
         >>> policy(td)["action"].shape
         torch.Size([8, 10, 2])
     """
+    if not isinstance(net, _DeFogActorBase):
+        raise TypeError(f"net must be a DeFogActor or OnlineDeFogActor, got {type(net).__name__}.")
     model = net.transformer
     if timestep_key is not None and model.embed_timestep is None:
         timestep_key = None
@@ -236,8 +238,8 @@ def make_defog_policy(
             dist_kwargs = {"low": action_spec.space.low, "high": action_spec.space.high}
         else:
             dist_kwargs = {"low": -1.0, "high": 1.0}
-    else:
-        raise TypeError(f"net must be a DeFogActor or OnlineDeFogActor, got {type(net).__name__}.")
+    else:  # a user subclass of the base with other heads
+        raise TypeError(f"make_defog_policy knows no distribution for {type(net).__name__}.")
     module = TensorDictModule(net, in_keys=in_keys, out_keys=params + aux)
     return ProbabilisticActor(
         module,

@@ -1,0 +1,229 @@
+import pytest
+import torch
+from hypothesis import given, settings, strategies as st
+from torchrl.modules import DecisionTransformer
+
+from torchrl_defog.modules import DropSpanDecisionTransformer, load_vanilla_dt_state_dict
+
+from ._tiny import ACT, K, OBS, inputs, tiny_config
+
+torch.manual_seed(0)
+
+
+def model(**kw):
+    m = DropSpanDecisionTransformer(OBS, ACT, tiny_config(), **kw)
+    return m.eval()
+
+
+def embed_ln_input(m, *args, **kwargs):
+    """The interleaved token embeddings [B, 3K, h] the trunk receives."""
+    seen = {}
+    handle = m.embed_ln.register_forward_pre_hook(lambda mod, a: seen.setdefault("x", a[0]))
+    try:
+        m(*args, **kwargs)
+    finally:
+        handle.remove()
+    return seen["x"]
+
+
+@pytest.mark.parametrize("batch", [(), (5,), (2, 3)])
+def test_shapes(batch):
+    m = model(max_timestep=100)
+    x = inputs(*batch)
+    out = m(**x)
+    assert out.shape == (*batch, K, 16)
+    assert m.tokens(**x).shape == (*batch, K, 3, 16)
+    # multi-batch equals the flattened batch
+    if len(batch) == 2:
+        flat = m(**{k: v.flatten(0, 1) for k, v in x.items()})
+        torch.testing.assert_close(out.flatten(0, 1), flat)
+
+
+def test_drop_span_only_on_state_and_rtg_tokens():
+    m = model(max_drop_span=10)
+    x = inputs(4)
+    with torch.no_grad():
+        base = embed_ln_input(m, x["observation"], x["action"], x["return_to_go"])
+        span = embed_ln_input(m, x["observation"], x["action"], x["return_to_go"], x["drop_span"])
+        # probe: zero every row but span 3's; only steps with span 3 move
+        m.embed_drop_span.weight.zero_()
+        m.embed_drop_span.weight[3] = 1.0
+        probe = embed_ln_input(m, x["observation"], x["action"], x["return_to_go"], x["drop_span"])
+    diff = (span - base).reshape(4, K, 3, 16)
+    d = diff[:, :, 2]
+    assert torch.equal(d, torch.zeros_like(d)), "action tokens must not get a drop-span embedding"
+    torch.testing.assert_close(diff[:, :, 0], diff[:, :, 1])  # same vector on rtg and state
+    probe_diff = (probe - base).reshape(4, K, 3, 16)
+    is3 = (x["drop_span"].squeeze(-1) == 3).unsqueeze(-1).float()
+    for tok in (0, 1):
+        torch.testing.assert_close(probe_diff[:, :, tok], is3.expand(-1, -1, 16))
+    assert torch.equal(probe_diff[:, :, 2], torch.zeros_like(probe_diff[:, :, 2]))
+
+
+def test_timestep_on_all_tokens_and_implicit_variant():
+    x = inputs(4)
+    m = model(max_timestep=60)
+    args = (x["observation"], x["action"], x["return_to_go"])
+    with torch.no_grad():
+        m.embed_drop_span.weight.zero_()
+        m.embed_timestep.weight[0] = 0
+        base = embed_ln_input(m, *args, x["drop_span"], torch.zeros_like(x["timestep"]))
+        with_t = embed_ln_input(m, *args, x["drop_span"], x["timestep"])
+    w = m.embed_timestep(x["timestep"].squeeze(-1))
+    diff = (with_t - base).reshape(4, K, 3, 16)
+    for tok in range(3):
+        torch.testing.assert_close(diff[:, :, tok], w)
+
+    imp = model(max_timestep=60, implicit=True)
+    assert imp.embed_drop_span is None
+    with torch.no_grad():
+        imp.embed_timestep.weight[0] = 0
+        base = embed_ln_input(imp, *args, x["drop_span"], torch.zeros_like(x["timestep"]))
+        with_t = embed_ln_input(imp, *args, x["drop_span"], x["timestep"])
+    diff = (with_t - base).reshape(4, K, 3, 16)
+    t, k = x["timestep"].squeeze(-1), x["drop_span"].squeeze(-1)
+    delivered = imp.embed_timestep((t - k).clamp(min=0))
+    torch.testing.assert_close(diff[:, :, 0], delivered)
+    torch.testing.assert_close(diff[:, :, 1], delivered)
+    torch.testing.assert_close(diff[:, :, 2], imp.embed_timestep(t))
+
+
+def test_span_clamped_at_max_drop_span():
+    m = model(max_drop_span=5)
+    x = inputs(3)
+    big = x["drop_span"].clone()
+    big[:, -1] = 5
+    out5 = m(**{**x, "drop_span": big})
+    big[:, -1] = 10_000
+    out_big = m(**{**x, "drop_span": big})
+    torch.testing.assert_close(out5, out_big)
+    big[:, -1] = 4
+    assert not torch.allclose(m(**{**x, "drop_span": big})[:, -1], out5[:, -1])
+
+
+def _perturb(x, where):
+    """Replaces every input at the steps where ``where`` [B, K] is True by garbage."""
+    g = torch.Generator().manual_seed(123)
+    out = {}
+    for key, v in x.items():
+        w = where.view(*where.shape, 1)
+        noise = (
+            torch.randint(0, 40, v.shape, generator=g)
+            if not v.dtype.is_floating_point
+            else torch.randn(v.shape, generator=g) * 100
+        )
+        out[key] = torch.where(w, noise, v)
+    return out
+
+
+@settings(max_examples=15, deadline=None)
+@given(valid=st.lists(st.integers(1, K), min_size=3, max_size=3))
+def test_right_padding_irrelevant(valid):
+    """Right padding cannot reach valid steps, with or without the mask."""
+    m = model(max_timestep=100)
+    x = inputs(3)
+    mask = torch.arange(K) < torch.tensor(valid).unsqueeze(-1)
+    y = _perturb(x, ~mask)
+    for kw in ({}, {"mask": mask}):
+        a, b = m(**x, **kw), m(**y, **kw)
+        torch.testing.assert_close(a[mask], b[mask])
+
+
+@settings(max_examples=15, deadline=None)
+@given(bits=st.lists(st.booleans(), min_size=K, max_size=K))
+def test_masked_steps_irrelevant_anywhere(bits):
+    """With the mask, masked steps anywhere (left, middle) do not change valid outputs."""
+    m = model()
+    mask = torch.tensor(bits).expand(2, K).clone()
+    mask[:, -1] = True
+    x = inputs(2)
+    y = _perturb(x, ~mask)
+    a, b = m(**x, mask=mask), m(**y, mask=mask)
+    assert torch.isfinite(a[mask]).all()
+    torch.testing.assert_close(a[mask], b[mask])
+    if not mask.all():  # and without the mask they do matter: the mask does something
+        assert not torch.allclose(m(**x)[:, -1], m(**y)[:, -1])
+
+
+def test_vanilla_equivalence_and_checkpoint_loading():
+    vanilla = DecisionTransformer(OBS, ACT, tiny_config()).eval()
+    m = model(rtg_scale=1.0)
+    missing = load_vanilla_dt_state_dict(m, vanilla.state_dict())
+    assert set(missing) == {"embed_drop_span.weight", "obs_loc", "obs_scale", "rtg_scale"}
+    x = inputs(2, 3)
+    ref = vanilla(x["observation"], x["action"], x["return_to_go"])
+    torch.testing.assert_close(m(x["observation"], x["action"], x["return_to_go"]), ref)
+    # zero_new: the drop-span table is a no-op until trained
+    torch.testing.assert_close(m(x["observation"], x["action"], x["return_to_go"], x["drop_span"]), ref)
+    # without zeroing, spans change the output
+    m2 = model(rtg_scale=1.0)
+    load_vanilla_dt_state_dict(m2, vanilla.state_dict(), zero_new=False)
+    assert not torch.allclose(m2(**{k: x[k] for k in ("observation", "action", "return_to_go", "drop_span")}), ref)
+    # a checkpoint of another architecture is refused with the names
+    bad = {k: v for k, v in vanilla.state_dict().items() if k != "embed_state.weight"}
+    with pytest.raises(KeyError, match="embed_state.weight"):
+        load_vanilla_dt_state_dict(model(), bad)
+    with pytest.raises(KeyError, match="foo"):
+        load_vanilla_dt_state_dict(model(), {**vanilla.state_dict(), "foo": torch.zeros(1)})
+
+
+def test_normalisation_inside_module_and_in_state_dict():
+    loc, scale = torch.randn(OBS), torch.rand(OBS) + 0.5
+    m = model(obs_loc=loc, obs_scale=scale, rtg_scale=250.0)
+    ref = model()
+    ref.load_state_dict({**m.state_dict(), "obs_loc": torch.zeros(OBS), "obs_scale": torch.ones(OBS),
+                         "rtg_scale": torch.tensor(1.0)})
+    x = inputs(3)
+    pre = {**x, "observation": (x["observation"] - loc) / scale, "return_to_go": x["return_to_go"] / 250.0}
+    torch.testing.assert_close(m(**x), ref(**pre))
+    sd = m.state_dict()
+    assert torch.equal(sd["obs_loc"], loc) and float(sd["rtg_scale"]) == 250.0
+    again = model()
+    again.load_state_dict(sd)
+    torch.testing.assert_close(again(**x), m(**x))
+    m.set_normalization(obs_scale=torch.zeros(OBS))
+    assert (m.obs_scale > 0).all()
+
+
+@pytest.mark.parametrize(
+    "change, error, match",
+    [
+        (dict(observation=torch.zeros(2, K, OBS + 1)), ValueError, "observation must have shape"),
+        (dict(action=torch.zeros(2, K, ACT + 1)), ValueError, "action must have shape"),
+        (dict(action=torch.zeros(2, K - 1, ACT)), ValueError, r"action must have shape \(2, 6, 2\)"),
+        (dict(return_to_go=torch.zeros(2, K)), ValueError, "return_to_go must have shape"),
+        (dict(drop_span=torch.zeros(2, K, 1)), TypeError, "drop_span must be an integer tensor"),
+        (dict(drop_span=torch.zeros(2, K, dtype=torch.long)), ValueError, "drop_span must have shape"),
+        (dict(drop_span=-torch.ones(2, K, 1, dtype=torch.long)), ValueError, "drop_span must be >= 0"),
+        (dict(timestep=-torch.ones(2, K, 1, dtype=torch.long)), ValueError, "timestep must be >= 0"),
+        (dict(timestep=None), ValueError, "pass timestep"),
+        (dict(mask=torch.ones(2, K, 1, dtype=torch.bool)), ValueError, "mask must have shape"),
+        (dict(observation=torch.zeros(K, OBS)), ValueError, "action must have shape"),
+    ],
+)
+def test_bad_input(change, error, match):
+    m = model(max_timestep=100)
+    x = {**inputs(2), **change}
+    with pytest.raises(error, match=match):
+        m(**x)
+
+
+def test_bad_config_and_long_context():
+    m = DropSpanDecisionTransformer(OBS, ACT, tiny_config(n_positions=12))
+    with pytest.raises(ValueError, match="K=5 needs 3\\*K=15 positions.*n_positions=12"):
+        m(**{k: v for k, v in inputs(1, k=5).items() if k != "timestep"})
+    with pytest.raises(ValueError, match="needs max_timestep"):
+        DropSpanDecisionTransformer(OBS, ACT, tiny_config(), implicit=True)
+    with pytest.raises(ValueError, match="obs_loc must have shape"):
+        DropSpanDecisionTransformer(OBS, ACT, tiny_config(), obs_loc=torch.zeros(OBS + 1))
+
+
+def test_attn_implementations_agree():
+    x = inputs(3)
+    x.pop("timestep")
+    a = model(attn_implementation="eager")
+    b = model(attn_implementation="sdpa")
+    b.load_state_dict(a.state_dict())
+    mask = torch.ones(3, K, dtype=torch.bool)
+    mask[0, :2] = False
+    torch.testing.assert_close(a(**x, mask=mask)[mask], b(**x, mask=mask)[mask])
