@@ -39,8 +39,8 @@ class ARSConfig:
     step_size: float = 0.01  # alpha
     noise: float = 0.025  # nu: perturbation scale
     reward_shift: float = 1.0  # subtracted from every training reward (survival bonus)
-    max_seconds: float = 240.0  # wall-clock budget
-    max_iterations: int = 100_000
+    max_iterations: int = 180
+    max_seconds: float | None = None  # optional wall-clock cap (makes the run timing-dependent)
     target_return: float | None = None  # stop once the evaluated return reaches it
     eval_every: int = 5
     eval_episodes: int = 3
@@ -48,14 +48,11 @@ class ARSConfig:
     n_envs: int = 16
 
 
+# The paper's V2-t hyper-parameters; max_iterations are those of the shipped policies' runs.
 ARS_PRESETS: dict[str, ARSConfig] = {
-    "hopper": ARSConfig("hopper", 8, 4, 0.01, 0.025, 1.0, 240.0, target_return=3300.0),
-    "halfcheetah": ARSConfig(
-        "halfcheetah", 32, 4, 0.02, 0.03, 0.0, 300.0, target_return=6000.0
-    ),
-    "walker2d": ARSConfig(
-        "walker2d", 40, 30, 0.025, 0.01, 1.0, 300.0, target_return=4300.0
-    ),
+    "hopper": ARSConfig("hopper", 8, 4, 0.01, 0.025, 1.0, max_iterations=180),
+    "halfcheetah": ARSConfig("halfcheetah", 32, 4, 0.02, 0.03, 0.0, max_iterations=80),
+    "walker2d": ARSConfig("walker2d", 40, 30, 0.025, 0.01, 1.0, max_iterations=200),
 }
 
 
@@ -119,7 +116,9 @@ def train_ars(cfg: ARSConfig, log=print) -> dict:
     t0 = time.perf_counter()
     timesteps = 0
     it = 0
-    while it < cfg.max_iterations and time.perf_counter() - t0 < cfg.max_seconds:
+    while it < cfg.max_iterations and (
+        cfg.max_seconds is None or time.perf_counter() - t0 < cfg.max_seconds
+    ):
         mean, std = moments.mean.copy(), moments.std.copy()
         hist["M"].append(M.copy())
         hist["mean"].append(mean)
@@ -272,12 +271,20 @@ def main(argv=None) -> None:
     )
     p.add_argument("--env", required=True, choices=sorted(ENVS))
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--max-seconds", type=float, default=None)
+    for flag in ("n_directions", "top_directions", "max_iterations"):
+        p.add_argument("--" + flag.replace("_", "-"), type=int, default=None,
+                       help="default: the env's preset")
+    for flag in ("step_size", "noise"):
+        p.add_argument("--" + flag.replace("_", "-"), type=float, default=None,
+                       help="default: the env's preset")
+    p.add_argument("--max-seconds", type=float, default=None, help="optional wall-clock cap")
     p.add_argument("--out", type=Path, default=None, help="default: the package's policies/")
     a = p.parse_args(argv)
     cfg = ARSConfig(**{**asdict(ARS_PRESETS[a.env]), "seed": a.seed})
-    if a.max_seconds is not None:
-        cfg.max_seconds = a.max_seconds
+    for flag in ("n_directions", "top_directions", "max_iterations", "step_size", "noise"):
+        if getattr(a, flag) is not None:
+            setattr(cfg, flag, getattr(a, flag))
+    cfg.max_seconds = a.max_seconds
     record = train_ars(cfg)
     sel = select_policies(record)
     out = a.out or Path(__file__).parent / "policies" / f"{a.env}.npz"
