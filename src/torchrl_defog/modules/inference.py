@@ -198,8 +198,8 @@ class DeFogInferenceWrapper(TensorDictModuleBase):
             policy_in.set(self.policy_keys["mask"], mask)
         out = self.policy(policy_in).get(self.out_action_key)
         action = out[rows, pos]
+        self._last = TensorDict({**ctx, "mask": mask, "position": pos}, batch_size=[n])
         ctx["action"] = ctx["action"].index_put((rows, pos), action.detach().to(ctx["action"].dtype))
         self._ctx, self._age = ctx, age
-        self._last = TensorDict({**ctx, "mask": mask, "position": pos}, batch_size=[n])
         tensordict.set(self.out_action_key, action.reshape(*batch_shape, *action.shape[1:]))
         return tensordict
