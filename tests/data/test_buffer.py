@@ -88,6 +88,29 @@ def test_dtloss_consumes_a_padded_batch():
     assert not torch.allclose(loss_fn(batch)["loss"], err[mask].mean())
 
 
+def test_online_dtloss_masks_padding():
+    from tensordict.nn import NormalParamExtractor, ProbabilisticTensorDictModule as Prob
+    from tensordict.nn import ProbabilisticTensorDictSequential
+    from torchrl.modules import TanhNormal
+    from torchrl.objectives import OnlineDTLoss
+
+    rb = make_defog_buffer(index_coded([3, 2, 40]), context_len=8, batch_size=32, drop_rate=0.5, seed=0)
+    batch = rb.sample()
+    batch["action"] = batch["action"].tanh() * 0.5  # inside TanhNormal's support
+    torch.manual_seed(0)
+    net = TensorDictModule(torch.nn.Sequential(torch.nn.Linear(2, 2), NormalParamExtractor()),
+                           in_keys=["observation"], out_keys=["loc", "scale"])
+    actor = ProbabilisticTensorDictSequential(
+        net, Prob(in_keys=["loc", "scale"], out_keys=["action"], distribution_class=TanhNormal)
+    )
+    loss_fn = OnlineDTLoss(actor, target_entropy=-1.0)
+    out = loss_fn(batch)
+    dist = actor.get_dist(batch)
+    nll = -dist.log_prob(batch["action"])
+    assert nll.shape == batch[MASK].shape
+    assert torch.allclose(out["loss_log_likelihood"], nll[batch[MASK]].mean(), atol=1e-5)
+
+
 def test_torchrl_dt_actor_runs_on_a_batch():
     from torchrl.modules import DTActor
 
@@ -197,3 +220,21 @@ def test_drop_next_gives_the_next_frame_as_seen():
     assert (batch["next", "frame_dropped"].squeeze(-1) == (exp_span > 0)).all()
     assert (batch["observation"][:, 0] == (i - batch["drop_span"].squeeze(-1)).float()).all()
     assert batch["next", "frame_dropped"].any() and last.any()
+
+
+def test_loaded_minari_dataset_feeds_the_buffer(tmp_path):
+    from torchrl_defog.data import add_trajectory_keys, load_dataset
+    from torchrl_defog.datasets import generate_dataset
+
+    data = load_dataset(generate_dataset("hopper", "random", steps=120, out=str(tmp_path)))
+    # the loader's timestep / return-to-go agree with the buffer's own computation
+    recomputed = add_trajectory_keys(data.exclude("timestep", "return_to_go"))
+    assert torch.equal(recomputed["timestep"], data["timestep"])
+    assert torch.allclose(recomputed["return_to_go"], data["return_to_go"], atol=1e-4)
+    rb = make_defog_buffer(data, context_len=10, batch_size=32, drop_rate=0.8, seed=0)
+    batch = rb.sample()
+    v = batch[MASK]
+    read = (batch["index"] - batch["drop_span"].squeeze(-1))[v]
+    assert torch.equal(batch["observation"][v], data["observation"][read])
+    assert torch.equal(batch["return_to_go"][v], data["return_to_go"][read])
+    assert torch.equal(batch["action"][v], data["action"][batch["index"][v]])

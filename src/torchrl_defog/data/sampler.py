@@ -89,6 +89,10 @@ class FrameDropSampler(Sampler):
             construction). ``None`` draws a seed from the global torch RNG.
 
     The batch size given to :meth:`sample` (and to the replay buffer) is the number of windows.
+    The re-draw cadence counts batches *drawn*: with a prefetching buffer a batch handed out just
+    after a re-draw may have been drawn (consistently) under the previous mask.
+    Tensors live on the CPU, like the storage :func:`~torchrl_defog.data.make_defog_buffer` builds;
+    move batches to the training device after sampling.
     The sampler's state (mask, generator, counters and drop schedule) is saved by
     :meth:`state_dict` / :meth:`dumps`, and so by the replay buffer's own methods.
 
