@@ -12,6 +12,10 @@ import sys
 
 SUBCOMMANDS: dict[str, str] = {
     "collect": "torchrl_defog.datasets.collect_cmd",
+    "train": "torchrl_defog.trainers.train_cmd",
+    "eval": "torchrl_defog.eval.eval_cmd",
+    "plot": "torchrl_defog.eval.plot_cmd",
+    "quickstart": "torchrl_defog.quickstart",
 }
 
 

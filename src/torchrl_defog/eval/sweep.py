@@ -157,7 +157,7 @@ def make_eval_env(
             DoubleToFloat(),
             StepCounter(max_steps=max_steps),
             InitTracker(),
-            TargetReturn(target_return, mode="reduce"),
+            TargetReturn(target_return, mode="reduce", out_keys=["return_to_go"]),
             FrameDropTransform(
                 drop_rate=drop_rates,
                 process=procs,

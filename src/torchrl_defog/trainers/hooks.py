@@ -45,7 +45,7 @@ class DropMaskRefreshHook:
 
     def _maybe_refresh(self, trainer) -> None:
         if trainer.step % self.every == 0:
-            self.sampler.redraw_mask()
+            self.sampler.request_redraw()
 
 
 class FreezeTrunkHook:
@@ -105,7 +105,10 @@ class FreezeTrunkHook:
 
         params = list(freeze_trunk(self.actor, train=self.train)) + self.extra_params
         if set_sampler and self.sampler is not None:
-            self.sampler.set_process(self.process, update_interval=self.update_interval)
+            if self.process is not None:
+                self.sampler.set_process(self.process)  # also forces a re-draw
+            if self.update_interval is not None:
+                self.sampler.set_update_interval(self.update_interval)
         trainer.optimizer = self.make_optimizer(params)
         trainer.scheduler = self.make_scheduler(trainer.optimizer) if self.make_scheduler else None
         trainer.stage = "finetune"

@@ -177,7 +177,7 @@ class OfflineTrainer:
         self.optimizer.step()
         if self.scheduler is not None:
             self.scheduler.step()
-        logs["loss"] = float(loss)
+        logs["loss"] = float(loss.detach())
         logs["lr"] = self.optimizer.param_groups[0]["lr"]
         self.step += 1
         self._fire("post_optim", self)

@@ -1,0 +1,98 @@
+"""``defog eval``: return versus test drop rate for one or more checkpoints."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+HELP = "evaluate checkpoints across test drop rates (CSV/JSON table and a PNG plot)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("checkpoints", nargs="+", metavar="[NAME=]CHECKPOINT",
+                   help="checkpoint files (final.pt / main.pt); NAME= labels the curve")
+    p.add_argument("--drop-rates", default="0,0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9")
+    p.add_argument("--markov", default=None, metavar="P_DD",
+                   help="use Markov drops with this p_drop_to_drop (stationary rate = each drop rate)")
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--max-steps", type=int, default=1000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--target-return", type=float, default=None, help="default: the checkpoint's")
+    p.add_argument("--out", default="eval", help="output directory")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def parse_rates(text: str):
+    from ..drop import check_rate
+
+    rates = [check_rate(float(t), "drop rate") for t in text.replace(" ", "").split(",") if t]
+    if not rates:
+        raise ValueError(f"no drop rates in {text!r}")
+    return rates
+
+
+def markov_with_rate(rate: float, p_dd: float):
+    """A Markov process with stationary drop rate ``rate`` and burst persistence ``p_dd``."""
+    from ..drop import BernoulliDrop, MarkovDrop, check_rate
+
+    p_dd = check_rate(p_dd, "p_drop_to_drop")
+    if rate == 0.0:
+        return BernoulliDrop(0.0)
+    p_kd = rate * (1.0 - p_dd) / (1.0 - rate) if rate < 1.0 else 1.0
+    if p_kd > 1.0:
+        raise ValueError(f"drop rate {rate} is unreachable with p_drop_to_drop={p_dd}")
+    return MarkovDrop(p_kd, p_dd)
+
+
+def evaluate_checkpoints(specs, *, drop_rates, episodes, max_steps, seed, target_return, out, progress=True, markov=None):
+    from ..trainers.recipe import load_agent
+    from .plot import plot_drop_curves
+    from .sweep import evaluate_drop_rates
+
+    out = Path(out)
+    sweeps = []
+    env_ids = set()
+    for spec in specs:
+        name, _, path = spec.rpartition("=")
+        agent = load_agent(path, name=name or None)
+        env_ids.add(agent.cfg.env)
+        conds = drop_rates if markov is None else [markov_with_rate(r, markov) for r in drop_rates]
+        sweep = evaluate_drop_rates(
+            agent.inference, agent.cfg.env, drop_rates=conds, episodes=episodes, seed=seed,
+            target_return=target_return or agent.cfg.target_return, max_steps=max_steps,
+            agent=agent.name, progress=progress,
+        )
+        stem = agent.name.replace("/", "_")
+        sweep.to_json(out / f"{stem}.json")
+        sweep.to_csv(out / f"{stem}.csv")
+        sweeps.append(sweep)
+    rows = [r for s in sweeps for r in s.summary()]
+    png = plot_drop_curves(rows, out / "drop_curve.png")
+    return sweeps, png
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        rates = parse_rates(args.drop_rates)
+        sweeps, png = evaluate_checkpoints(
+            args.checkpoints, drop_rates=rates, episodes=args.episodes, max_steps=args.max_steps,
+            seed=args.seed, target_return=args.target_return, out=args.out,
+            progress=not args.no_progress, markov=None if args.markov is None else float(args.markov),
+        )
+    except (ValueError, FileNotFoundError) as err:
+        print(f"defog eval: error: {err}", file=sys.stderr)
+        return 2
+    for s in sweeps:
+        print(format_table(s.summary()))
+    print(f"plot: {png}")
+    return 0
+
+
+def format_table(rows) -> str:
+    head = f"{'agent':<16}{'drop':>6}{'return':>10}{'± sem':>9}{'norm':>8}"
+    lines = [head]
+    for r in rows:
+        lines.append(
+            f"{r['agent']:<16}{r['condition']:>6}{r['return_mean']:>10.1f}{r['return_sem']:>9.1f}{r['normalized_mean']:>8.1f}"
+        )
+    return "\n".join(lines)

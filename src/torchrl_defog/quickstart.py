@@ -1,0 +1,110 @@
+"""``defog quickstart``: the main job, end to end, on 2 CPU cores.
+
+1. regenerate the default dataset (Hopper medium) from the bundled behaviour policy;
+2. train DeFog (main stage + freeze-trunk) and a vanilla Decision Transformer, ``small`` preset;
+3. evaluate DeFog, DeFog without finetuning and DT across test drop rates 0.0 ... 0.9;
+4. write the table (CSV/JSON) and the plot ``drop_curve.png``.
+
+Re-running it reuses what is already there (dataset, finished runs) and resumes an interrupted
+training from its checkpoint.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+HELP = "generate Hopper medium, train DeFog + DT (small preset), sweep drop rates, plot"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default="runs/quickstart")
+    p.add_argument("--env", default="hopper")
+    p.add_argument("--level", default="medium")
+    p.add_argument("--preset", default=None, help="default: <env>-<level>-small")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--steps", type=int, default=None, help="override main-stage steps")
+    p.add_argument("--finetune-steps", type=int, default=None)
+    p.add_argument("--episodes", type=int, default=None, help="eval episodes per drop rate")
+    p.add_argument("--data-steps", type=int, default=None, help="dataset size (default: the level's)")
+    p.add_argument("--drop-rates", default="0,0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9")
+    p.add_argument("--max-steps", type=int, default=1000, help="eval episode cap")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    from .configs import get_preset
+    from .datasets import collect_dataset, dataset_id_for
+    from .eval.eval_cmd import evaluate_checkpoints, format_table, parse_rates
+    from .trainers.recipe import train_run
+
+    t0 = time.perf_counter()
+    out = Path(args.out)
+    data_root = out / "data"
+    progress = not args.no_progress
+    try:
+        rates = parse_rates(args.drop_rates)
+        overrides = {"seed": args.seed, "dataset_root": str(data_root)}
+        if args.steps is not None:
+            overrides["steps"] = args.steps
+        if args.finetune_steps is not None:
+            overrides["finetune_steps"] = args.finetune_steps
+        if args.episodes is not None:
+            overrides["eval_episodes"] = args.episodes
+        base = get_preset(args.preset or f"{args.env}-{args.level}-small", **overrides)
+    except ValueError as err:
+        print(f"defog quickstart: error: {err}", file=sys.stderr)
+        return 2
+
+    # 1. data
+    ds_dir = data_root / dataset_id_for(base.env, base.level)
+    if not ds_dir.exists():
+        print(f"[1/3] generating {dataset_id_for(base.env, base.level)} from the bundled policy")
+        r = collect_dataset(base.env, base.level, steps=args.data_steps, seed=args.seed, out=data_root,
+                            progress=progress)
+        print(f"      {r.episodes} episodes, {r.transitions} transitions, mean return "
+              f"{r.mean_return:.1f} (normalised {r.normalized_score:.1f}) in {r.seconds:.1f} s")
+    else:
+        print(f"[1/3] reusing dataset {ds_dir}")
+
+    # 2. training
+    runs = {}
+    for method in ("defog", "dt"):
+        cfg = base.replace(method=method)
+        run_dir = out / method
+        final = run_dir / "final.pt"
+        if final.exists():
+            print(f"[2/3] reusing trained {method}: {final}")
+        else:
+            resume = (run_dir / "checkpoint.pt").exists()
+            print(f"[2/3] training {method} ({cfg.steps} + {cfg.finetune_steps if method == 'defog' else 0} steps)"
+                  + (" (resuming)" if resume else ""))
+            res = train_run(cfg, run_dir, resume=resume, progress=progress)
+            if res.get("interrupted"):
+                print(f"interrupted: rerun the same command to resume from {res['checkpoint']}")
+                return 130
+        runs[method] = run_dir
+
+    # 3. evaluation
+    print(f"[3/3] evaluating at drop rates {rates}, {base.eval_episodes} episodes each")
+    specs = [f"DeFog={runs['defog'] / 'final.pt'}", f"DeFog (no finetune)={runs['defog'] / 'main.pt'}",
+             f"DT={runs['dt'] / 'final.pt'}"]
+    sweeps, png = evaluate_checkpoints(
+        specs, drop_rates=rates, episodes=base.eval_episodes, max_steps=args.max_steps,
+        seed=args.seed, target_return=None, out=out / "eval", progress=progress,
+    )
+    for s in sweeps:
+        print(format_table(s.summary()))
+    print(f"plot: {png}\ntotal {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="defog quickstart", description=HELP)
+    add_arguments(p)
+    return run(p.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,283 @@
+"""From a :class:`~torchrl_defog.configs.RunConfig` to a trained agent and back.
+
+``train_run`` is Algorithm 1 as a straight line: dataset (Minari -> TED TensorDict) ->
+``make_defog_buffer`` -> actor -> TorchRL loss -> :class:`OfflineTrainer` with the stage hooks
+(main stage, then freeze-trunk) -> checkpoints. ``load_agent`` rebuilds the inference policy
+from a checkpoint for :func:`~torchrl_defog.eval.evaluate_drop_rates`.
+
+Files in ``out_dir``:
+
+- ``config.json``: the run's config;
+- ``checkpoint.pt``: the latest resumable state (atomic writes, also on Ctrl-C);
+- ``main.pt``: the model at the end of the main stage ("DeFog without finetuning");
+- ``final.pt``: the model at the end of training;
+- ``logs/``: TorchRL CSV (or TensorBoard / W&B) logs.
+"""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional, Union
+
+import torch
+
+from ..configs import RunConfig
+from .checkpoint import load_checkpoint, save_checkpoint
+from .distributed import DistInfo, init_distributed
+from .hooks import CheckpointHook, EvalHook, FreezeTrunkHook, LogHook
+from .trainer import OfflineTrainer, make_optimizer, warmup_schedule
+
+__all__ = ["train_run", "load_agent", "build_policy", "build_loss", "Agent"]
+
+
+def _model_kwargs(cfg: RunConfig, stats) -> dict:
+    return dict(
+        state_dim=int(stats.obs_dim),
+        action_dim=int(stats.act_dim),
+        config=dict(
+            n_embd=cfg.hidden, n_layer=cfg.n_layer, n_head=cfg.n_head, n_inner=4 * cfg.hidden,
+            activation="relu", n_positions=max(1024, 3 * cfg.context_len),
+            resid_pdrop=cfg.dropout, attn_pdrop=cfg.dropout,
+        ),
+        max_drop_span=cfg.max_drop_span,
+        max_timestep=cfg.max_timestep if cfg.timestep_embedding else None,
+        rtg_scale=cfg.rtg_scale,
+    )
+
+
+def build_policy(cfg: RunConfig, stats, model_kwargs: Optional[dict] = None):
+    """The actor network and its ``ProbabilisticActor`` policy for ``cfg``.
+
+    ``method="dt"`` reads no drop span (a vanilla Decision Transformer input)."""
+    from ..modules import DeFogActor, OnlineDeFogActor, make_defog_policy
+
+    kw = dict(model_kwargs or _model_kwargs(cfg, stats))
+    state_dim, action_dim, config = kw.pop("state_dim"), kw.pop("action_dim"), kw.pop("config")
+    cls = OnlineDeFogActor if cfg.head == "gaussian" else DeFogActor
+    net = cls(
+        state_dim, action_dim, config,
+        obs_loc=torch.as_tensor(stats.obs_mean, dtype=torch.float32),
+        obs_scale=torch.as_tensor(stats.obs_std, dtype=torch.float32),
+        **kw,
+    )
+    policy = make_defog_policy(
+        net,
+        drop_span_key="drop_span" if cfg.method == "defog" else None,
+        timestep_key="timestep",
+    )
+    return net, policy
+
+
+def build_loss(cfg: RunConfig, policy, action_dim: int):
+    """TorchRL's ``OnlineDTLoss`` (Gaussian head, the paper) or ``DTLoss`` (deterministic)."""
+    from torchrl.objectives import DTLoss, OnlineDTLoss
+
+    if cfg.head == "gaussian":
+        # TorchRL's sota odt.py values: alpha 0.1, target entropy -action_dim
+        return OnlineDTLoss(policy, alpha_init=0.1, target_entropy=-float(action_dim))
+    return DTLoss(policy, loss_function="l2")
+
+
+@dataclass
+class Agent:
+    """A trained policy ready for evaluation."""
+
+    name: str
+    cfg: RunConfig
+    policy: torch.nn.Module
+    inference: torch.nn.Module
+    stats: object
+    step: int
+    path: Optional[Path] = None
+
+
+def _inference_policy(cfg: RunConfig, policy):
+    from ..modules import DeFogInferenceWrapper
+
+    return DeFogInferenceWrapper(policy, context_len=cfg.context_len)
+
+
+def _load_data(cfg: RunConfig):
+    from ..data import DatasetStats, load_dataset
+    from ..data.minari import dataset_info
+
+    data = load_dataset(cfg.dataset_id, root=cfg.dataset_root)
+    info = dataset_info(cfg.dataset_id, root=cfg.dataset_root)
+    stats = DatasetStats.from_dataset(data)
+    return data, stats, info
+
+
+def _make_logger(cfg: RunConfig, out_dir: Path, dist: DistInfo):
+    if cfg.logger in ("none", "") or not dist.is_main:
+        return None
+    from torchrl.record.loggers import get_logger
+
+    kind = cfg.logger
+    kwargs = {}
+    if kind == "wandb":
+        kwargs = {"project": "torchrl_defog", "config": cfg.to_dict()}
+    return get_logger(kind, logger_name=str(out_dir / "logs"), experiment_name=cfg.method, **kwargs)
+
+
+def train_run(
+    cfg: RunConfig,
+    out_dir: Union[str, Path],
+    *,
+    resume: bool = False,
+    progress: bool = True,
+) -> dict:
+    """Train one agent (both DeFog stages when ``cfg.method == "defog"``).
+
+    Launched by ``torchrun`` with several processes, this trains data-parallel (DDP): each rank
+    its own batches and drop-mask stream (``seed + rank``), gradients averaged, rank 0 writing.
+
+    Returns a dict with the output paths (``final``, ``main``, ``checkpoint``, ``config``) and the
+    trainer's last logs.
+    """
+    from ..data import make_defog_buffer
+
+    cfg.validate()
+    out_dir = Path(out_dir)
+    dist = init_distributed()
+    if dist.is_main:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    if cfg.num_threads:
+        torch.set_num_threads(cfg.num_threads)
+    ckpt_path = out_dir / "checkpoint.pt"
+    if not resume and dist.is_main and ckpt_path.exists():
+        raise FileExistsError(
+            f"{str(ckpt_path)!r} exists: pass resume=True (CLI: --resume) to continue that run, "
+            "or choose another output directory"
+        )
+    if resume and not ckpt_path.exists():
+        raise FileNotFoundError(f"--resume given but {str(ckpt_path)!r} does not exist")
+
+    data, stats, info = _load_data(cfg)
+    if info.env_id is not None:
+        from ..datasets import env_entry
+
+        try:
+            expected = env_entry(cfg.env).env_id
+        except ValueError:
+            expected = None
+        if expected is not None and info.env_id != expected:
+            raise ValueError(
+                f"dataset {cfg.dataset_id!r} was recorded on {info.env_id!r} but the config's env "
+                f"{cfg.env!r} is {expected!r}"
+            )
+
+    torch.manual_seed(cfg.seed)  # model init: identical on every rank
+    model_kwargs = _model_kwargs(cfg, stats)
+    net, policy = build_policy(cfg, stats, model_kwargs)
+    loss = build_loss(cfg, policy, int(stats.act_dim))
+    torch.manual_seed(cfg.seed + 7919 * dist.rank)  # dropout stream of this rank
+
+    drop_rate = cfg.drop_rate if cfg.method == "defog" else 0.0
+    rb = make_defog_buffer(
+        data,
+        context_len=cfg.context_len,
+        batch_size=cfg.batch_size,
+        drop_rate=drop_rate,
+        update_interval=cfg.update_interval,
+        length_weighted=cfg.length_weighted,
+        seed=cfg.seed * 1_000_003 + dist.rank,
+    )
+    sampler = rb.sampler
+
+    def new_optimizer(params=None):
+        return make_optimizer(loss, lr=cfg.lr, weight_decay=cfg.weight_decay, params=params)
+
+    optimizer = new_optimizer()
+    finetune = cfg.method == "defog" and cfg.finetune_steps > 0
+    total = cfg.steps + (cfg.finetune_steps if finetune else 0)
+    trainer = OfflineTrainer(
+        loss, rb, optimizer, total_steps=total, scheduler=warmup_schedule(optimizer, cfg.warmup_steps),
+        grad_clip=cfg.grad_clip, progress=progress and dist.is_main, distributed=dist.enabled,
+    )
+    logger = _make_logger(cfg, out_dir, dist)
+
+    def payload(stage_note: str = ""):
+        return {
+            "config": cfg.to_dict(),
+            "model_kwargs": model_kwargs,
+            "stats": stats.to_dict(),
+            "dataset": {"id": cfg.dataset_id, "env_id": info.env_id, "level": info.level},
+            "policy_state": policy.state_dict(),
+            "step": trainer.step,
+            "stage": stage_note or trainer.stage,
+        }
+
+    if finetune:
+        # "DeFog without finetuning": snapshot the model right before the switch.
+        def snapshot_main(tr):
+            if tr.step == cfg.steps and tr.stage == "main" and dist.is_main:
+                save_checkpoint(out_dir / "main.pt", payload("main"))
+
+        trainer.register_op("pre_step", snapshot_main)
+        trainer.register_hook(
+            FreezeTrunkHook(
+                policy, sampler, at_step=cfg.steps, drop_rate=cfg.finetune_drop_rate,
+                update_interval=max(cfg.update_interval // 5, 1),
+                make_optimizer=lambda params: new_optimizer(params),
+                train=cfg.finetune_train,
+                extra_params=[p for n, p in loss.named_parameters() if n.endswith("log_alpha") and p.requires_grad],
+            )
+        )
+    trainer.register_hook(LogHook(logger, cfg.log_every))
+    if cfg.eval_every and dist.is_main:
+        from ..eval import evaluate_drop_rates
+
+        def periodic_eval(tr):
+            sweep = evaluate_drop_rates(
+                _inference_policy(cfg, policy), cfg.env, drop_rates=[0.0], episodes=cfg.eval_episodes,
+                seed=cfg.seed + 10_000, target_return=cfg.target_return, max_steps=cfg.eval_max_steps,
+                progress=False, agent=cfg.method,
+            )
+            row = sweep.summary()[0]
+            return {"return": row["return_mean"], "normalized": row["normalized_mean"]}
+
+        trainer.register_hook(EvalHook(periodic_eval, cfg.eval_every, policy, logger))
+    trainer.register_hook(
+        CheckpointHook(ckpt_path, cfg.checkpoint_every, extra=payload, enabled=dist.is_main)
+    )
+
+    if resume:
+        trainer.load_state_dict(load_checkpoint(ckpt_path)["trainer"])
+    elif dist.is_main:
+        (out_dir / "config.json").write_text(cfg.to_json())
+
+    trainer.train()
+    paths = {"checkpoint": ckpt_path, "config": out_dir / "config.json"}
+    if trainer.interrupted:
+        paths["interrupted"] = True
+        return paths
+    if dist.is_main:
+        save_checkpoint(out_dir / "final.pt", payload())
+        if not finetune:
+            save_checkpoint(out_dir / "main.pt", payload("main"))
+    paths.update(final=out_dir / "final.pt", main=out_dir / "main.pt", logs=trainer.last_logs)
+    from .distributed import cleanup_distributed
+
+    cleanup_distributed(dist)
+    return paths
+
+
+def load_agent(path: Union[str, Path], name: Optional[str] = None) -> Agent:
+    """Rebuild the policy stored in a checkpoint (``final.pt``, ``main.pt`` or ``checkpoint.pt``)."""
+    from ..data import DatasetStats
+
+    path = Path(path)
+    ck = load_checkpoint(path)
+    if "policy_state" not in ck:
+        raise ValueError(f"{str(path)!r} holds no policy (keys: {sorted(ck)})")
+    cfg = RunConfig.from_dict(ck["config"])
+    stats = DatasetStats.from_dict(ck["stats"])
+    _, policy = build_policy(cfg, stats, ck["model_kwargs"])
+    policy.load_state_dict(ck["policy_state"])
+    policy.eval()
+    return Agent(
+        name=name or cfg.method, cfg=cfg, policy=policy, inference=_inference_policy(cfg, policy),
+        stats=stats, step=int(ck.get("step", 0)), path=path,
+    )

@@ -1,0 +1,73 @@
+"""``defog train``: train DeFog (or a vanilla DT baseline) from a preset, with overrides."""
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import fields
+
+HELP = "train DeFog or a baseline from a preset (any config field overridable)"
+
+
+def add_config_arguments(p: argparse.ArgumentParser) -> None:
+    """``--preset`` plus one ``--<field>`` flag per :class:`RunConfig` field and ``--set k=v``."""
+    from ..configs import RunConfig
+
+    p.add_argument("--preset", default="hopper-medium-small",
+                   help="preset name (see `defog train --list-presets`)")
+    p.add_argument("--list-presets", action="store_true", help="print the preset names and exit")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a config field (repeatable)")
+    g = p.add_argument_group("config fields (override the preset)")
+    for f in fields(RunConfig):
+        g.add_argument(f"--{f.name.replace('_', '-')}", dest=f"cfg_{f.name}", default=None, metavar="V")
+
+
+def config_from_args(args: argparse.Namespace):
+    from ..configs import RunConfig, get_preset, parse_override
+
+    overrides = {}
+    for f in fields(RunConfig):
+        v = getattr(args, f"cfg_{f.name}", None)
+        if v is not None:
+            overrides[f.name] = parse_override(RunConfig, f.name, v)
+    for item in args.set:
+        if "=" not in item:
+            raise ValueError(f"--set expects FIELD=VALUE, got {item!r}")
+        k, v = item.split("=", 1)
+        overrides[k.strip()] = parse_override(RunConfig, k.strip(), v)
+    return get_preset(args.preset, **overrides)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_config_arguments(p)
+    p.add_argument("--out", required=False, default=None, help="run directory")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..configs import list_presets
+
+    if args.list_presets:
+        print("\n".join(list_presets()))
+        return 0
+    try:
+        cfg = config_from_args(args)
+    except ValueError as err:
+        print(f"defog train: error: {err}", file=sys.stderr)
+        return 2
+    if args.out is None:
+        print("defog train: error: --out is required", file=sys.stderr)
+        return 2
+    from .recipe import train_run
+
+    try:
+        out = train_run(cfg, args.out, resume=args.resume, progress=not args.no_progress)
+    except (ValueError, FileExistsError, FileNotFoundError) as err:
+        print(f"defog train: error: {err}", file=sys.stderr)
+        return 2
+    if out.get("interrupted"):
+        print(f"interrupted: checkpoint saved to {out['checkpoint']} (continue with --resume)")
+        return 130
+    print(f"trained {cfg.method} on {cfg.dataset_id}: final model {out['final']}")
+    return 0
