@@ -121,33 +121,26 @@ def test_nan_is_reported(hand_made):
         load_dataset(path)
 
 
+def _replace(group, key, fn):
+    data = group[key][()]
+    del group[key]
+    group[key] = fn(data)
+
+
 def test_empty_episode_is_reported(hand_made):
-    path, _ = hand_made
-
     def empty(f):
-        g = f["episode_1"]
         for k in ("actions", "rewards", "terminations", "truncations", "observations"):
-            data = g[k][()]
-            del g[k]
-            g[k] = data[:1] if k == "observations" else data[:0]
+            _replace(f["episode_1"], k, lambda d, k=k: d[:1] if k == "observations" else d[:0])
 
-    _edit(path, empty)
+    _edit(hand_made[0], empty)
     with pytest.raises(ValueError, match="episode 1 is empty"):
-        load_dataset(path)
+        load_dataset(hand_made[0])
 
 
 def test_inconsistent_lengths_are_reported(hand_made):
-    path, _ = hand_made
-
-    def cut(f):
-        g = f["episode_0"]
-        data = g["observations"][()]
-        del g["observations"]
-        g["observations"] = data[:-1]
-
-    _edit(path, cut)
+    _edit(hand_made[0], lambda f: _replace(f["episode_0"], "observations", lambda d: d[:-1]))
     with pytest.raises(ValueError, match="episode 0 has 3 observations and 3 actions for 3 rewards"):
-        load_dataset(path)
+        load_dataset(hand_made[0])
 
 
 def test_all_zero_guard(hand_made):

@@ -50,3 +50,19 @@ def test_saved_policy_file_drives_generation(tmp_path):
 def test_missing_policy_file(tmp_path):
     with pytest.raises(FileNotFoundError, match="python -m torchrl_defog.datasets.ars --env hopper"):
         load_policy_record("hopper", tmp_path / "none.npz")
+
+
+def test_interrupt_keeps_complete_iterations():
+    calls = []
+
+    def log(msg):
+        calls.append(msg)
+        if len(calls) == 1:  # the first evaluation line, after iteration 2
+            raise KeyboardInterrupt
+
+    rec = train_ars(_tiny_cfg(), log=log)
+    h = rec["history"]
+    assert len(h["timesteps"]) == 2 and h["M"].shape[0] == 3
+    full = train_ars(_tiny_cfg(), log=lambda *_: None)["history"]
+    np.testing.assert_array_equal(h["M"], full["M"][:3])
+    assert "interrupted" in calls[-1]

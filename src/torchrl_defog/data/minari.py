@@ -338,7 +338,7 @@ def load_dataset(
         },
         batch_size=[n_total],
     )
-    return td
+    return check_not_all_zero(td, f"dataset {info.dataset_id!r}")
 
 
 def episode_returns(td: TensorDict) -> torch.Tensor:

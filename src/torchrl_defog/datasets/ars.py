@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
+import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -101,73 +103,47 @@ def evaluate(env_id, policy: LinearPolicy, seeds, n_envs=8, envs=None) -> np.nda
 
 
 def train_ars(cfg: ARSConfig, log=print) -> dict:
-    """Train; returns a record with every iteration's policy and the periodic evaluations."""
+    """Train; returns a record with every iteration's policy and the periodic evaluations.
+
+    Ctrl-C (or SIGTERM under ``main``) ends training after the last complete iteration and
+    still returns the record.
+    """
     entry = env_entry(cfg.env)
     env_id = entry.env_id
     envs = [make_env(env_id) for _ in range(max(cfg.n_envs, 2 * cfg.n_directions))]
     obs_dim = envs[0].observation_space.shape[0]
     act_dim = envs[0].action_space.shape[0]
     rng = np.random.default_rng(cfg.seed)
-    M = np.zeros((act_dim, obs_dim))
-    moments = _RunningMoments(obs_dim)
-    n, b = cfg.n_directions, cfg.top_directions
+    state = {"M": np.zeros((act_dim, obs_dim)), "moments": _RunningMoments(obs_dim),
+             "timesteps": 0, "it": 0}
     hist = {k: [] for k in ("M", "mean", "std", "timesteps", "seconds", "train_return", "length")}
     evals = {"iteration": [], "return": [], "timesteps": [], "seconds": []}
     t0 = time.perf_counter()
-    timesteps = 0
-    it = 0
-    while it < cfg.max_iterations and (
-        cfg.max_seconds is None or time.perf_counter() - t0 < cfg.max_seconds
-    ):
-        mean, std = moments.mean.copy(), moments.std.copy()
-        hist["M"].append(M.copy())
-        hist["mean"].append(mean)
-        hist["std"].append(std)
-        deltas = rng.standard_normal((n, act_dim, obs_dim))
-        # episode 2k uses M + nu delta_k, episode 2k + 1 uses M - nu delta_k
-        signs = np.tile([1.0, -1.0], n)
-        mats = M[None] + cfg.noise * signs[:, None, None] * np.repeat(deltas, 2, axis=0)
-
-        def policy(o, j, t, mats=mats, mean=mean, std=std):
-            return np.einsum("wao,wo->wa", mats[j], (o - mean) / std)
-
-        seeds = [episode_seed(cfg.seed, it, e) for e in range(2 * n)]
-        st = run_episodes(
-            env_id, policy, seeds, n_envs=2 * n, envs=envs, reward_shift=cfg.reward_shift
-        )
-        moments.add(st.obs_count, st.obs_sum, st.obs_sumsq)
-        timesteps += st.steps
-        r = st.returns.reshape(n, 2)
-        hist["timesteps"].append(timesteps)
-        hist["seconds"].append(time.perf_counter() - t0)
-        hist["train_return"].append(float((r + cfg.reward_shift * st.lengths.reshape(n, 2)).mean()))
-        hist["length"].append(float(st.lengths.mean()))
-        order = np.argsort(-r.max(axis=1))[:b]
-        r_top = r[order]
-        sigma_r = r_top.std()
-        if sigma_r < 1e-8:
-            sigma_r = 1.0
-        M = M + cfg.step_size / (b * sigma_r) * np.einsum(
-            "k,kao->ao", r_top[:, 0] - r_top[:, 1], deltas[order]
-        )
-        it += 1
-        if it % cfg.eval_every == 0:
-            pol = LinearPolicy(M.copy(), moments.mean.copy(), moments.std.copy())
-            seeds = [episode_seed(cfg.seed, 10**6 + it, e) for e in range(cfg.eval_episodes)]
-            ret = float(evaluate(env_id, pol, seeds, envs=envs).mean())
-            sec = time.perf_counter() - t0
-            evals["iteration"].append(it)
-            evals["return"].append(ret)
-            evals["timesteps"].append(timesteps)
-            evals["seconds"].append(sec)
-            log(
-                f"[ars {cfg.env}] it {it:4d}  steps {timesteps:8d}  {sec:6.1f}s  "
-                f"eval {ret:8.1f}  (normalised {normalized_score(cfg.env, ret):5.1f})"
-            )
-            if cfg.target_return is not None and ret >= cfg.target_return:
-                break
+    try:
+        while state["it"] < cfg.max_iterations and (
+            cfg.max_seconds is None or time.perf_counter() - t0 < cfg.max_seconds
+        ):
+            _iteration(cfg, env_id, envs, rng, state, hist, t0)
+            it = state["it"]
+            if it % cfg.eval_every == 0:
+                moments = state["moments"]
+                pol = LinearPolicy(state["M"].copy(), moments.mean.copy(), moments.std.copy())
+                seeds = [episode_seed(cfg.seed, 10**6 + it, e) for e in range(cfg.eval_episodes)]
+                ret = float(evaluate(env_id, pol, seeds, envs=envs).mean())
+                sec = time.perf_counter() - t0
+                for k, v in zip(evals, (it, ret, state["timesteps"], sec)):
+                    evals[k].append(v)
+                log(
+                    f"[ars {cfg.env}] it {it:4d}  steps {state['timesteps']:8d}  {sec:6.1f}s  "
+                    f"eval {ret:8.1f}  (normalised {normalized_score(cfg.env, ret):5.1f})"
+                )
+                if cfg.target_return is not None and ret >= cfg.target_return:
+                    break
+    except KeyboardInterrupt:
+        log(f"[ars {cfg.env}] interrupted: keeping {state['it']} complete iterations")
+    moments = state["moments"]
     # the policy after the last update, so that hist[i] is the policy *used* in iteration i
-    hist["M"].append(M.copy())
+    hist["M"].append(state["M"].copy())
     hist["mean"].append(moments.mean.copy())
     hist["std"].append(moments.std.copy())
     return {
@@ -175,6 +151,45 @@ def train_ars(cfg: ARSConfig, log=print) -> dict:
         "history": {k: np.asarray(v) for k, v in hist.items()},
         "evals": {k: np.asarray(v) for k, v in evals.items()},
     }
+
+
+def _iteration(cfg, env_id, envs, rng, state, hist, t0) -> None:
+    """One ARS update; ``state`` and ``hist`` change only once the rollouts are complete."""
+    M, moments = state["M"], state["moments"]
+    n, b = cfg.n_directions, cfg.top_directions
+    mean, std = moments.mean.copy(), moments.std.copy()
+    deltas = rng.standard_normal((n,) + M.shape)
+    # episode 2k uses M + nu delta_k, episode 2k + 1 uses M - nu delta_k
+    signs = np.tile([1.0, -1.0], n)
+    mats = M[None] + cfg.noise * signs[:, None, None] * np.repeat(deltas, 2, axis=0)
+
+    def policy(o, j, t):
+        return np.einsum("wao,wo->wa", mats[j], (o - mean) / std)
+
+    seeds = [episode_seed(cfg.seed, state["it"], e) for e in range(2 * n)]
+    st = run_episodes(env_id, policy, seeds, n_envs=2 * n, envs=envs,
+                      reward_shift=cfg.reward_shift)
+    r = st.returns.reshape(n, 2)
+    order = np.argsort(-r.max(axis=1))[:b]
+    r_top = r[order]
+    sigma_r = r_top.std()
+    if sigma_r < 1e-8:
+        sigma_r = 1.0
+    step = cfg.step_size / (b * sigma_r) * np.einsum(
+        "k,kao->ao", r_top[:, 0] - r_top[:, 1], deltas[order]
+    )
+    # commit
+    hist["M"].append(M.copy())
+    hist["mean"].append(mean)
+    hist["std"].append(std)
+    state["timesteps"] += st.steps
+    hist["timesteps"].append(state["timesteps"])
+    hist["seconds"].append(time.perf_counter() - t0)
+    hist["train_return"].append(float((r + cfg.reward_shift * st.lengths.reshape(n, 2)).mean()))
+    hist["length"].append(float(st.lengths.mean()))
+    moments.add(st.obs_count, st.obs_sum, st.obs_sumsq)
+    state["M"] = M + step
+    state["it"] += 1
 
 
 def _policy_at(record: dict, it: int) -> LinearPolicy:
@@ -264,6 +279,10 @@ def save_policies(record: dict, sel: dict, path: Path, command: str) -> Path:
     return path
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(
         prog="python -m torchrl_defog.datasets.ars",
@@ -285,10 +304,11 @@ def main(argv=None) -> None:
         if getattr(a, flag) is not None:
             setattr(cfg, flag, getattr(a, flag))
     cfg.max_seconds = a.max_seconds
+    signal.signal(signal.SIGTERM, _interrupt)
     record = train_ars(cfg)
     sel = select_policies(record)
     out = a.out or Path(__file__).parent / "policies" / f"{a.env}.npz"
-    cmd = "python -m torchrl_defog.datasets.ars " + " ".join(argv or __import__("sys").argv[1:])
+    cmd = "python -m torchrl_defog.datasets.ars " + " ".join(argv or sys.argv[1:])
     save_policies(record, sel, out, cmd)
     print(f"wrote {out}")
 
