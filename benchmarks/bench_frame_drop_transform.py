@@ -6,10 +6,13 @@ not the policy, is the denominator):
 
 - ``bare``: ``GymEnv`` -> ``TransformedEnv(GymEnv, FrameDropTransform)`` (includes TorchRL's own
   TransformedEnv machinery, which any transform pays);
+- ``wrapped``: ``TransformedEnv(GymEnv, Compose())`` -> ``TransformedEnv(GymEnv, FrameDropTransform)``
+  (the cost of the transform itself);
 - ``pipeline``: ``TransformedEnv(GymEnv, Compose(DoubleToFloat, StepCounter, TargetReturn))`` ->
   the same + ``FrameDropTransform(in_keys=["observation", "return_to_go"])`` (the eval pipeline).
 
-Prints median steps/s and the overhead ratio (target: at most 1.10).
+Prints median steps/s (wall clock and process CPU time: on a shared machine the CPU-time ratio is
+the steadier one) and the overhead ratio (target: at most 1.10).
 
     python benchmarks/bench_frame_drop_transform.py [--quick]
 """
@@ -27,8 +30,12 @@ from torchrl_defog import FrameDropTransform
 
 def make(kind: str, with_drop: bool):
     env = GymEnv("Hopper-v5")
+    if kind in ("bare", "wrapped") and with_drop:
+        return TransformedEnv(env, FrameDropTransform(0.5))
     if kind == "bare":
-        return TransformedEnv(env, FrameDropTransform(0.5)) if with_drop else env
+        return env
+    if kind == "wrapped":
+        return TransformedEnv(env, Compose())
     transforms = [DoubleToFloat(), StepCounter(), TargetReturn(3600.0, out_keys=["return_to_go"])]
     if with_drop:
         transforms.append(FrameDropTransform(0.5, in_keys=["observation", "return_to_go"]))
@@ -62,7 +69,7 @@ def main():
     torch.set_num_threads(1)
 
     print(f"GymEnv('Hopper-v5'), {repeats} repeats x {steps} steps, alternating order, medians")
-    for kind in ("bare", "pipeline"):
+    for kind in ("bare", "wrapped", "pipeline"):
         envs = {flag: make(kind, flag) for flag in (False, True)}
         policies = {flag: constant_policy(env) for flag, env in envs.items()}
         for flag, env in envs.items():

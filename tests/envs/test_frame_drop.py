@@ -364,16 +364,37 @@ def test_return_to_go_held_exactly_hopper():
     assert torch.equal(data["next", "return_to_go"].squeeze(-1), exp)
 
 
-def test_step_leaves_input_untouched():
-    # the held/true swap before the inner step happens on a copy: the caller's data keeps the
-    # held return-to-go the policy saw
-    env = rtg_env(CountingEnv(50), 10.0)
+@pytest.mark.parametrize("rtg_key", ["return_to_go", ("nested", "rtg")])
+def test_step_leaves_input_untouched(rtg_key):
+    # the held/true swap before the inner step happens on a copy (nested entries included): the
+    # caller's data keeps the held return-to-go the policy saw
+    env = TransformedEnv(
+        CountingEnv(50),
+        Compose(
+            TargetReturn(10.0, out_keys=[rtg_key]),
+            FrameDropTransform(0.6, in_keys=["observation", rtg_key], seed=4),
+        ),
+    )
     td = zero_policy(env.reset())
-    for _ in range(8):
+    spans, rtgs = [], []
+    for _ in range(12):
         snapshot = td.clone()
         out = env.step(td)
         assert (out.exclude("next") == snapshot).all()
+        spans.append(out["next", "drop_span"].item())
+        rtgs.append(out["next", rtg_key].item())
         td = zero_policy(step_mdp(out))
+    assert max(spans) > 0
+    # the counting env's reward of step t is t: the true return-to-go after step t is
+    # 10 - t (t + 1) / 2, seen at the last delivered frame
+    assert rtgs == [10.0 - (t - k) * (t - k + 1) / 2 for t, k in enumerate(spans, start=1)]
+
+
+def test_seed_argument():
+    assert FrameDropTransform(0.5, seed=torch.tensor(3)).seed == 3
+    for bad in ("3", 1.5, True):
+        with pytest.raises(TypeError, match="seed"):
+            FrameDropTransform(0.5, seed=bad)
 
 
 # -- real MuJoCo -----------------------------------------------------------------------------
@@ -419,6 +440,10 @@ def test_bad_inputs():
         TransformedEnv(CountingEnv(5, [3]), FrameDropTransform([0.1, 0.2]))
     with pytest.raises(ValueError, match="stream_ids has 2 entries"):
         TransformedEnv(CountingEnv(5, [3]), FrameDropTransform(0.1, stream_ids=[1, 2]))
+    with pytest.raises(ValueError, match="stream_ids has 1 entries.*drop together"):
+        TransformedEnv(CountingEnv(5, [3]), FrameDropTransform(0.1, stream_ids=[1]))
+    with pytest.raises(TypeError, match="stream_ids"):
+        FrameDropTransform(0.1, stream_ids=[1.5])
     env = counting(5, [3], seed=0)
     with pytest.raises(ValueError, match="stream_ids has 4 entries"):
         env.transform.stream_ids = [1, 2, 3, 4]

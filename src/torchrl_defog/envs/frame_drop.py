@@ -1,6 +1,7 @@
 """FrameDropTransform: the Random Dropping MDP of the paper (section 3.1) as a TorchRL transform."""
 from __future__ import annotations
 
+import operator
 import secrets
 import types
 from collections.abc import Sequence
@@ -11,6 +12,7 @@ from tensordict import NestedKey, TensorDictBase, unravel_key
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase, Transform, TransformedEnv
 from torchrl.envs.transforms import Compose
+
 from ..drop import DropProcess, as_drop_process, check_rate, counter_uniform
 
 __all__ = ["FrameDropTransform"]
@@ -216,19 +218,26 @@ class FrameDropTransform(Transform):
                 value = value.reshape(-1).tolist()
             elif isinstance(value, int):
                 value = [value]
-            value = [int(v) for v in value]
+            try:
+                value = [operator.index(v) for v in value]
+            except TypeError:
+                raise TypeError(f"stream_ids must be None or a sequence of ints, got {value!r}") from None
             if not value:
                 raise ValueError("stream_ids must be None or a non-empty sequence of ints, got []")
             shape = self.__dict__.get("_batch_shape")
             if shape is not None:
-                self._check_numel("stream_ids", len(value), shape)
+                self._check_numel("stream_ids", len(value), shape, allow_one=False)
         self._stream_ids = value
         self.__dict__["_cache"] = {}
 
     def reseed(self, seed: int) -> None:
         """Re-seed the drop streams and restart the episode count (``env.set_seed`` calls it)."""
-        if isinstance(seed, bool) or not isinstance(seed, (int, torch.Tensor)):
-            raise TypeError(f"seed must be an int, got {seed!r}")
+        try:
+            if isinstance(seed, bool):
+                raise TypeError
+            seed = operator.index(seed.item() if isinstance(seed, torch.Tensor) else seed)
+        except (TypeError, ValueError, RuntimeError):
+            raise TypeError(f"seed must be an int, got {seed!r}") from None
         self.seed = int(seed)
         s = self.seed & _MASK64
         self._seed_signed = s - (1 << 64) if s >= (1 << 63) else s  # counter_uniform takes int64
@@ -236,12 +245,13 @@ class FrameDropTransform(Transform):
         self._cache = {}
 
     @staticmethod
-    def _check_numel(name: str, n: int, batch_shape: torch.Size) -> None:
+    def _check_numel(name: str, n: int, batch_shape: torch.Size, allow_one: bool = True) -> None:
         numel = batch_shape.numel()
-        if n != 1 and n != numel:
+        if n != numel and not (allow_one and n == 1):
+            expected = "one value or one per sub-env" if allow_one else "one per sub-env (sub-envs sharing a stream would drop together)"
             raise ValueError(
                 f"{name} has {n} entries but the env has batch_size {tuple(batch_shape)} "
-                f"({numel} sub-envs): give one value or one per sub-env"
+                f"({numel} sub-envs): give {expected}"
             )
 
     def _set_batch_shape(self, batch_shape: torch.Size) -> None:
@@ -249,7 +259,7 @@ class FrameDropTransform(Transform):
             return
         self._check_numel(self._rate_arg, len(self.processes), batch_shape)
         if self._stream_ids is not None:
-            self._check_numel("stream_ids", len(self._stream_ids), batch_shape)
+            self._check_numel("stream_ids", len(self._stream_ids), batch_shape, allow_one=False)
         self._batch_shape = batch_shape
         self._episode_index = None
         self._cache = {}
@@ -262,10 +272,7 @@ class FrameDropTransform(Transform):
             n = shape.numel()
             p_kd = self._p_kd * n if len(self._p_kd) == 1 else list(self._p_kd)
             p_dd = self._p_dd * n if len(self._p_dd) == 1 else list(self._p_dd)
-            if self._stream_ids is None:
-                streams = list(range(n))
-            else:
-                streams = self._stream_ids * n if len(self._stream_ids) == 1 else list(self._stream_ids)
+            streams = list(range(n)) if self._stream_ids is None else list(self._stream_ids)
             tshape = (*shape, 1)
             seed_hash = _splitmix64_int(self.seed & _MASK64)
             tables = {
@@ -438,7 +445,8 @@ class FrameDropTransform(Transform):
         # Before the inner step, swap the held value (what the policy saw) and the true value:
         # the base env and the transforms before this one (e.g. TargetReturn, which computes the
         # next return-to-go from the current one) read the true value, and _step finds the held
-        # one under the private key. ``tensordict`` is a shallow copy made by ``inv``.
+        # one under the private key. ``tensordict`` is the structural copy made by ``inv``
+        # (``clone(recurse=False)``, nested levels included), so the caller's data is untouched.
         for key, true_key in self._layout():
             if true_key is None:
                 continue
@@ -446,7 +454,7 @@ class FrameDropTransform(Transform):
             if true is None:
                 continue
             held = tensordict.get(key, None)
-            _set_copy_on_write(tensordict, key, true)
+            tensordict.set(key, true)
             if held is not None:
                 tensordict.set(true_key, held)
         return tensordict
@@ -494,23 +502,29 @@ class FrameDropTransform(Transform):
     def _draw_python(self, tables: dict, counter: torch.Tensor, prev: torch.Tensor, span: torch.Tensor):
         # same values as counter_uniform, in plain Python: small batches pay far less overhead
         max_span = self.max_drop_span
-        counters = counter.flatten().tolist()
+        shape, device = prev.shape, prev.device
+        if tables["n"] == 1:
+            c = counter.item()
+            drop = (_splitmix64_int(tables["stream_hash"][0] ^ (c & _MASK64)) >> 40) * _INV_2_24 < (
+                tables["p_dd"][0] if prev.item() else tables["p_kd"][0]
+            )
+            k = span.item() + 1 if drop else 0
+            if max_span is not None and k > max_span:
+                k = max_span
+            return (
+                torch.full(shape, drop, dtype=torch.bool, device=device),
+                torch.full(shape, k, dtype=torch.int64, device=device),
+                torch.full(shape, c + 1, dtype=torch.int64, device=device),
+                drop,
+            )
         dropped, spans = [], []
         for h, c, d, k, pkd, pdd in zip(
-            tables["stream_hash"], counters, prev.flatten().tolist(), span.flatten().tolist(),
+            tables["stream_hash"], counter.flatten().tolist(), prev.flatten().tolist(), span.flatten().tolist(),
             tables["p_kd"], tables["p_dd"],
         ):
             drop = (_splitmix64_int(h ^ (c & _MASK64)) >> 40) * _INV_2_24 < (pdd if d else pkd)
             dropped.append(drop)
             spans.append((k + 1 if max_span is None or k < max_span else max_span) if drop else 0)
-        shape, device = prev.shape, prev.device
-        if len(dropped) == 1:  # torch.full is the cheapest way to make a small tensor
-            return (
-                torch.full(shape, dropped[0], dtype=torch.bool, device=device),
-                torch.full(shape, spans[0], dtype=torch.int64, device=device),
-                torch.full(shape, counters[0] + 1, dtype=torch.int64, device=device),
-                dropped[0],
-            )
         return (
             torch.tensor(dropped, dtype=torch.bool, device=device).view(shape),
             torch.tensor(spans, dtype=torch.int64, device=device).view(shape),
@@ -531,19 +545,6 @@ class FrameDropTransform(Transform):
             f"drop_span_key={self.drop_span_key!r}, dropped_key={self.dropped_key!r}, "
             f"max_drop_span={self.max_drop_span}, seed={self.seed})"
         )
-
-
-def _set_copy_on_write(tensordict: TensorDictBase, key: NestedKey, value: torch.Tensor) -> None:
-    """Set ``key`` in a shallow copy without writing into sub-tensordicts it shares."""
-    if isinstance(key, str):
-        tensordict.set(key, value)
-        return
-    node = tensordict
-    for k in key[:-1]:
-        sub = node.get(k).clone(False)
-        node.set(k, sub)
-        node = sub
-    node.set(key[-1], value)
 
 
 def _iter_transforms(transform):
