@@ -1,0 +1,102 @@
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from torchrl_defog import BernoulliDrop, MarkovDrop
+from torchrl_defog.eval import DropRateSweep, evaluate_drop_rates, plot_drop_curves, aggregate_seeds
+
+
+def obs_policy(td):
+    """Elementwise (no batched reductions), so results are bit-identical whatever the batch."""
+    obs = td["observation"]
+    td["action"] = torch.tanh(3.0 * obs[..., :3] - obs[..., 3:6])
+    return td
+
+
+def falling_policy(td):
+    td["action"] = torch.ones(*td.batch_size, 3)
+    return td
+
+
+def test_undropped_returns_equal_plain_gymnasium():
+    sweep = evaluate_drop_rates(obs_policy, "hopper", drop_rates=[0.0], episodes=3, seed=5,
+                                max_steps=200, progress=False)
+    for ep in sweep.episodes:
+        env = gym.make("Hopper-v5")
+        env.reset(seed=5 + ep["episode"])
+        obs, _ = env.reset()  # the sweep's first reset continues the seeded RNG
+        total, n = 0.0, 0
+        for _ in range(200):
+            a = np.tanh(3.0 * obs[:3].astype(np.float32) - obs[3:6].astype(np.float32))
+            obs, r, term, trunc, _ = env.step(a)
+            total += float(np.float32(r))
+            n += 1
+            if term or trunc:
+                break
+        assert ep["length"] == n
+        assert ep["return"] == pytest.approx(total, rel=1e-5)
+
+
+def test_each_episode_counted_once_to_its_end():
+    # episodes end at different times (falls); each is counted to its own end only
+    sweep = evaluate_drop_rates(falling_policy, "hopper", drop_rates=[0.0, 0.9], episodes=3,
+                                max_steps=300, progress=False)
+    lengths = [e["length"] for e in sweep.episodes]
+    assert all(0 < n < 300 for n in lengths)
+    assert len(set(lengths)) > 1
+    assert len(sweep.episodes) == 6
+
+
+def test_batch_independence():
+    big = evaluate_drop_rates(obs_policy, "hopper", drop_rates=[0.0, 0.5, 0.9], episodes=3, seed=1,
+                              max_steps=120, progress=False)
+    alone = evaluate_drop_rates(obs_policy, "hopper", drop_rates=[0.5], episodes=3, seed=1,
+                                max_steps=120, progress=False)
+    chunked = evaluate_drop_rates(obs_policy, "hopper", drop_rates=[0.0, 0.5, 0.9], episodes=3, seed=1,
+                                  max_steps=120, progress=False, chunk_size=2)
+    sub = [e for e in big.episodes if e["drop_rate"] == 0.5]
+    assert [e["return"] for e in sub] == [e["return"] for e in alone.episodes]
+    assert [e["return"] for e in big.episodes] == [e["return"] for e in chunked.episodes]
+    # dropping changes what the agent sees, hence the returns
+    r0 = [e["return"] for e in big.episodes if e["drop_rate"] == 0.0]
+    r9 = [e["return"] for e in big.episodes if e["drop_rate"] == 0.9]
+    assert r0 != r9
+
+
+def test_deterministic_and_seed_dependent():
+    a = evaluate_drop_rates(obs_policy, "hopper", drop_rates=[0.7], episodes=2, seed=3, max_steps=80, progress=False)
+    b = evaluate_drop_rates(obs_policy, "hopper", drop_rates=[0.7], episodes=2, seed=3, max_steps=80, progress=False)
+    c = evaluate_drop_rates(obs_policy, "hopper", drop_rates=[0.7], episodes=2, seed=4, max_steps=80, progress=False)
+    assert a.episodes == b.episodes
+    assert [e["return"] for e in a.episodes] != [e["return"] for e in c.episodes]
+
+
+def test_markov_conditions_and_summary(tmp_path):
+    sweep = evaluate_drop_rates(
+        obs_policy, "hopper", drop_rates=[BernoulliDrop(0.0), MarkovDrop(0.2, 0.8)], episodes=2,
+        max_steps=40, progress=False, agent="probe",
+    )
+    rows = sweep.summary()
+    assert [r["episodes"] for r in rows] == [2, 2]
+    assert rows[1]["drop_rate"] == pytest.approx(MarkovDrop(0.2, 0.8).drop_rate)
+    assert rows[0]["normalized_mean"] == pytest.approx(sweep.normalise(rows[0]["return_mean"]))
+    sweep.to_csv(tmp_path / "s.csv")
+    back = DropRateSweep.from_json(sweep.to_json(tmp_path / "s.json"))
+    assert back.episodes == sweep.episodes
+    png = plot_drop_curves(aggregate_seeds(rows), tmp_path / "p.png")
+    assert png.stat().st_size > 1000
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"drop_rates": [1.5]}, "drop_rate"),
+    ({"episodes": 0}, "episodes"),
+    ({"target_return": -10.0}, "target_return"),
+    ({"env": "pong"}, "unknown env"),
+])
+def test_bad_input(kw, match):
+    args = dict(drop_rates=[0.0], episodes=1, max_steps=5, progress=False)
+    args.update(kw)
+    env = args.pop("env", "hopper")
+    with pytest.raises(ValueError, match=match):
+        evaluate_drop_rates(obs_policy, env, **args)
