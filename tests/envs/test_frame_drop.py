@@ -4,6 +4,7 @@ from __future__ import annotations
 import copy
 import doctest
 import functools
+import pickle
 
 import pytest
 import torch
@@ -243,6 +244,9 @@ def test_set_seed_reseeds_drop_streams():
     twin = copy.deepcopy(env)
     twin.set_seed(42)
     assert twin.transform.seed == 42 and env.transform.seed == 6
+    clone = pickle.loads(pickle.dumps(env))
+    clone.set_seed(43)
+    assert clone.transform.seed == 43 and env.transform.seed == 6
 
 
 def make_worker(length, seed=None, rate=0.5):

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import operator
 import secrets
-import types
 from collections.abc import Sequence
 from typing import Optional, Union
 
@@ -365,12 +364,12 @@ class FrameDropTransform(Transform):
         while isinstance(env, Compose):  # not attached to an env yet: hooked when the Compose is
             ref = env.__dict__.get("_container")
             env = ref() if ref is not None else None
-        hook = env.__dict__.get("set_seed") if isinstance(env, TransformedEnv) else None
-        if isinstance(env, TransformedEnv) and getattr(hook, "__func__", None) is not _set_seed_with_drop_streams:
-            # TransformedEnv.set_seed only seeds the base env; hook it so that the drop streams
-            # follow env.set_seed (a bound method survives deepcopy: SerialEnv copies envs)
-            env.__dict__["set_seed"] = types.MethodType(_set_seed_with_drop_streams, env)
         if isinstance(env, TransformedEnv):
+            hook = env.__dict__.get("set_seed")
+            if not (isinstance(hook, _DropSeedHook) and hook.env is env):
+                # TransformedEnv.set_seed only seeds the base env: hook it so that the drop
+                # streams follow env.set_seed
+                env.__dict__["set_seed"] = _DropSeedHook(env)
             # fail at attach time on keys / sizes the env does not have (specs are otherwise lazy)
             obs_spec = self.parent.full_observation_spec
             self._check_in_keys(obs_spec)
@@ -386,8 +385,10 @@ class FrameDropTransform(Transform):
             device = tensordict_reset.get(self.in_keys[0]).device
         reset = self._reset_mask(tensordict, batch_shape, device)
         # counter base: episode index << 32 (default streams) or 0 (explicit stream ids)
-        if self._episode_index is None or self._episode_index.device != device:
+        if self._episode_index is None:
             self._episode_index = torch.zeros(batch_shape, dtype=torch.int64, device=device)
+        elif self._episode_index.device != device:
+            self._episode_index = self._episode_index.to(device)
         if self._stream_ids is None:
             base = self._episode_index << _EPISODE_SHIFT
         else:
@@ -555,10 +556,23 @@ def _iter_transforms(transform):
         yield transform
 
 
-def _set_seed_with_drop_streams(env: EnvBase, seed: Optional[int] = None, static_seed: bool = False):
-    out = TransformedEnv.set_seed(env, seed, static_seed=static_seed)
-    if seed is not None:
-        for t in _iter_transforms(env.transform):
-            if isinstance(t, FrameDropTransform):
-                t.reseed(seed)
-    return out
+class _DropSeedHook:
+    """``env.set_seed`` of a TransformedEnv holding FrameDropTransforms: seeds the base env as
+    ``TransformedEnv.set_seed`` does, then re-seeds the drop streams. Survives pickling and
+    deepcopy (SerialEnv deep-copies duplicated envs) bound to the copied env."""
+
+    __slots__ = ("env",)
+
+    def __init__(self, env: EnvBase):
+        self.env = env
+
+    def __call__(self, seed: Optional[int] = None, static_seed: bool = False):
+        out = TransformedEnv.set_seed(self.env, seed, static_seed=static_seed)
+        if seed is not None:
+            for t in _iter_transforms(self.env.transform):
+                if isinstance(t, FrameDropTransform):
+                    t.reseed(seed)
+        return out
+
+    def __reduce__(self):
+        return (_DropSeedHook, (self.env,))
