@@ -218,12 +218,24 @@ def test_bad_config_and_long_context():
         DropSpanDecisionTransformer(OBS, ACT, tiny_config(), obs_loc=torch.zeros(OBS + 1))
 
 
-def test_attn_implementations_agree():
+@pytest.mark.parametrize("with_mask", [False, True])
+def test_fast_trunk_equals_hf_forward(with_mask):
+    """The module's own loop over GPT-2's blocks == GPT2Model.forward (eager and sdpa)."""
     x = inputs(3)
     x.pop("timestep")
-    a = model(attn_implementation="eager")
-    b = model(attn_implementation="sdpa")
-    b.load_state_dict(a.state_dict())
+    fast = model()
     mask = torch.ones(3, K, dtype=torch.bool)
-    mask[0, :2] = False
-    torch.testing.assert_close(a(**x, mask=mask)[mask], b(**x, mask=mask)[mask])
+    mask[0, :2] = False  # left padding
+    mask[1, 3] = False  # a hole
+    kw = {"mask": mask} if with_mask else {}
+    ref = fast(**x, **kw)
+    for impl in ("eager", "sdpa"):
+        hf = model(attn_implementation=impl, fast_trunk=False)
+        hf.load_state_dict(fast.state_dict())
+        torch.testing.assert_close(hf(**x, **kw)[mask], ref[mask])
+    # train mode: the same dropout modules drive both (GPT-2's embedding dropout, 0.1 whatever
+    # TorchRL's config says, set to 0 here: then equal outputs)
+    for m in (fast, hf):
+        m.transformer.drop.p = 0.0
+        m.train()
+    torch.testing.assert_close(hf(**x, **kw)[mask], fast(**x, **kw)[mask])

@@ -5,6 +5,7 @@ from collections.abc import Mapping
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 from torchrl.modules import DecisionTransformer
 
 __all__ = ["DropSpanDecisionTransformer", "load_vanilla_dt_state_dict"]
@@ -61,7 +62,11 @@ class DropSpanDecisionTransformer(DecisionTransformer):
         obs_loc, obs_scale (Tensor, optional): observation mean / std. Default 0 / 1.
         rtg_scale (float): return-to-go divisor. Defaults to ``1000.0`` (the authors' scale).
         attn_implementation (str, optional): GPT-2 attention backend (``"sdpa"`` or
-            ``"eager"``); ``None`` keeps transformers' default.
+            ``"eager"``) of HF's forward; ``None`` keeps transformers' default.
+        fast_trunk (bool): run the GPT-2 blocks with the module's own loop (same submodules and
+            parameters, ``scaled_dot_product_attention``) instead of ``GPT2Model.forward``,
+            which spends most of a small model's step in Python (config look-ups, mask
+            building). Same outputs (tested against HF's forward). Defaults to ``True``.
         device (torch.device, optional): device of the parameters.
 
     Examples:
@@ -88,6 +93,7 @@ class DropSpanDecisionTransformer(DecisionTransformer):
         obs_scale: torch.Tensor | None = None,
         rtg_scale: float = 1000.0,
         attn_implementation: str | None = None,
+        fast_trunk: bool = True,
         device: torch.device | None = None,
     ):
         super().__init__(state_dim, action_dim, config=config, device=device)
@@ -120,6 +126,10 @@ class DropSpanDecisionTransformer(DecisionTransformer):
         self.set_normalization(obs_loc=obs_loc, obs_scale=obs_scale, rtg_scale=rtg_scale)
         if attn_implementation is not None:
             self.transformer.set_attn_implementation(attn_implementation)
+        gpt = self.transformer.config
+        self.fast_trunk = bool(fast_trunk) and not (
+            gpt.scale_attn_by_inverse_layer_idx or gpt.reorder_and_upcast_attn or gpt.add_cross_attention
+        )
 
     @torch.no_grad()
     def set_normalization(
@@ -231,11 +241,37 @@ class DropSpanDecisionTransformer(DecisionTransformer):
         # (R_1, s_1, a_1, R_2, ...): states predict actions autoregressively
         x = torch.stack((g, s, a), dim=-2).reshape(-1, 3 * K, self.hidden_size)
         x = self.embed_ln(x)
-        attention_mask = None
-        if mask is not None:
-            attention_mask = mask.reshape(-1, K).repeat_interleave(3, dim=-1).long()
-        x = self.transformer(inputs_embeds=x, attention_mask=attention_mask)["last_hidden_state"]
+        token_mask = None if mask is None else mask.reshape(-1, K).repeat_interleave(3, dim=-1)
+        if self.fast_trunk:
+            x = self._trunk(x, token_mask)
+        else:
+            attention_mask = None if token_mask is None else token_mask.long()
+            x = self.transformer(inputs_embeds=x, attention_mask=attention_mask)["last_hidden_state"]
         return x.reshape(*batch_shape, K, 3, self.hidden_size)
+
+    def _trunk(self, x: torch.Tensor, token_mask: torch.Tensor | None) -> torch.Tensor:
+        """GPT-2's forward (pre-LN blocks, learned positions) over ``self.transformer``'s modules."""
+        gpt = self.transformer
+        B, T, h = x.shape
+        x = gpt.drop(x + gpt.wpe.weight[:T])
+        attn_mask = None
+        if token_mask is not None:
+            # causal & valid key; a token always sees itself, so masked (e.g. left-padded)
+            # queries stay finite and cannot turn the values of later layers into NaN
+            eye = torch.eye(T, dtype=torch.bool, device=x.device)
+            causal = torch.ones(T, T, dtype=torch.bool, device=x.device).tril()
+            attn_mask = (causal & (token_mask.bool().unsqueeze(-2) | eye)).unsqueeze(1)
+        for block in gpt.h:
+            attn = block.attn
+            q, k, v = attn.c_attn(block.ln_1(x)).split(h, dim=-1)
+            q, k, v = (t.view(B, T, -1, attn.head_dim).transpose(1, 2) for t in (q, k, v))
+            y = F.scaled_dot_product_attention(
+                q, k, v, attn_mask=attn_mask, is_causal=attn_mask is None,
+                dropout_p=attn.attn_dropout.p if self.training else 0.0, scale=attn.scaling,
+            )
+            x = x + attn.resid_dropout(attn.c_proj(y.transpose(1, 2).reshape(B, T, h)))
+            x = x + block.mlp(block.ln_2(x))
+        return gpt.ln_f(x)
 
     def forward(
         self,

@@ -1,0 +1,206 @@
+"""Training steps/s and batch-1 inference latency of the DeFog actors vs TorchRL's stock DT actors.
+
+In one run, alternating order over several repeats (medians printed):
+
+- training step = loss forward + backward + grad-norm clip (0.25) + AdamW, random data, for
+  ``dt`` (TorchRL ``DTActor`` + ``DTLoss``), ``defog`` (``DeFogActor`` + ``DTLoss``, with drop
+  spans), ``defog_hf`` (the same through HF's ``GPT2Model.forward``, ``fast_trunk=False``), ``defog_mask`` (the same, also
+  feeding the padding mask as attention mask), ``odt`` (``OnlineDTActor`` + ``OnlineDTLoss``) and
+  ``odefog`` (``OnlineDeFogActor`` + ``OnlineDTLoss``); configs ``small`` (hidden 128, 3 layers,
+  1 head, K 20, batch 64) and ``paper`` (hidden 512, 4 layers, 4 heads, K 20, batch 256);
+- batch-1 latency of one action from a 20-step context: TorchRL's
+  ``DecisionTransformerInferenceWrapper`` on a ``[1, K]`` context (as ``CatFrames`` delivers it)
+  vs ``DeFogInferenceWrapper`` on the per-step env tensordict (it keeps the context itself).
+
+Wall-clock and process CPU time are both printed (CPU time is steadier on a shared machine).
+Targets: ``defog`` >= 0.95x ``dt`` steps/s; DeFog inference latency <= TorchRL's wrapper.
+
+    python benchmarks/bench_model.py [--quick] [--configs small paper] [--threads 2]
+
+``--quick`` runs the small config only (the paper config takes ~17 s/step on 2 CPU cores).
+"""
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+import warnings
+
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torchrl.modules import (
+    DecisionTransformer,
+    DecisionTransformerInferenceWrapper,
+    DTActor,
+    OnlineDTActor,
+    ProbabilisticActor,
+    TanhDelta,
+    TanhNormal,
+)
+from torchrl.objectives import DTLoss, OnlineDTLoss
+
+from torchrl_defog.modules import DeFogActor, DeFogInferenceWrapper, OnlineDeFogActor, make_defog_policy
+
+OBS, ACT, K = 11, 3, 20
+CONFIGS = {
+    "small": dict(n_embd=128, n_layer=3, n_head=1, n_inner=512, batch=64),
+    "paper": dict(n_embd=512, n_layer=4, n_head=4, n_inner=2048, batch=256),
+}
+
+
+def dt_config(cfg):
+    return DecisionTransformer.DTConfig(
+        n_embd=cfg["n_embd"], n_layer=cfg["n_layer"], n_head=cfg["n_head"], n_inner=cfg["n_inner"],
+    )
+
+
+def stock_policy(online: bool, cfg):
+    net = (OnlineDTActor if online else DTActor)(OBS, ACT, transformer_config=dt_config(cfg))
+    out = ["loc", "scale"] if online else ["param"]
+    module = TensorDictModule(net, in_keys=["observation", "action", "return_to_go"], out_keys=out)
+    one = torch.ones(())
+    kwargs = (
+        {"low": -one, "high": one, "tanh_loc": False, "upscale": 5 * one}
+        if online else {"low": -1.0, "high": 1.0}
+    )
+    return ProbabilisticActor(
+        module, in_keys=out, out_keys=["action"], distribution_class=TanhNormal if online else TanhDelta,
+        distribution_kwargs=kwargs, cache_dist=False, return_log_prob=False,
+    )
+
+
+def defog_policy(online: bool, cfg, **kw):
+    mask_key = kw.pop("mask_key", None)
+    net = (OnlineDeFogActor if online else DeFogActor)(OBS, ACT, dt_config(cfg), **kw)
+    return make_defog_policy(net, mask_key=mask_key)
+
+
+def make_variant(name, cfg):
+    online = name.startswith("o")
+    if name in ("dt", "odt"):
+        policy = stock_policy(online, cfg)
+    elif name == "defog_hf":
+        policy = defog_policy(False, cfg, fast_trunk=False)
+    elif name == "defog_mask":
+        policy = defog_policy(False, cfg, mask_key=("collector", "mask"))
+    else:
+        policy = defog_policy(online, cfg)
+    loss = OnlineDTLoss(policy, target_entropy=-float(ACT)) if online else DTLoss(policy)
+    params = list(loss.parameters())
+    opt = torch.optim.AdamW(params, lr=1e-4, weight_decay=1e-3)
+
+    def step(td):
+        out = loss(td)
+        total = sum(v for k, v in out.items() if k.startswith("loss"))
+        opt.zero_grad(set_to_none=True)
+        total.backward()
+        torch.nn.utils.clip_grad_norm_(params, 0.25)
+        opt.step()
+
+    return step
+
+
+def batch(b):
+    mask = torch.ones(b, K, dtype=torch.bool)
+    mask[: b // 4, K // 2:] = False  # some right-padded windows
+    return TensorDict({
+        "observation": torch.randn(b, K, OBS), "action": torch.rand(b, K, ACT) * 1.8 - 0.9,
+        "return_to_go": torch.rand(b, K, 1) * 3000, "drop_span": torch.randint(0, 10, (b, K, 1)),
+        "timestep": torch.arange(K).expand(b, K).unsqueeze(-1).clone(), ("collector", "mask"): mask,
+    }, [b, K])
+
+
+def bench_training(config, variants, repeats, steps):
+    cfg = CONFIGS[config]
+    td = batch(cfg["batch"])
+    fns = {}
+    for v in variants:
+        torch.manual_seed(0)
+        fns[v] = make_variant(v, cfg)
+        fns[v](td)  # warm-up
+    times = {v: [] for v in variants}
+    cpu = {v: [] for v in variants}
+    for r in range(repeats):
+        order = variants if r % 2 == 0 else variants[::-1]
+        for v in order:
+            t0, c0 = time.perf_counter(), time.process_time()
+            for _ in range(steps):
+                fns[v](td)
+            times[v].append((time.perf_counter() - t0) / steps)
+            cpu[v].append((time.process_time() - c0) / steps)
+    med = {v: statistics.median(t) for v, t in times.items()}
+    cmed = {v: statistics.median(t) for v, t in cpu.items()}
+    print(f"\n[train] config={config} batch={cfg['batch']} K={K} ({repeats} repeats x {steps} steps)")
+    for v in variants:
+        ref = "odt" if v.startswith("o") else "dt"
+        print(f"  {v:12s} wall {med[v] * 1e3:8.1f} ms/step ({1 / med[v]:6.2f} steps/s, "
+              f"{med[ref] / med[v]:.3f}x stock)   cpu {cmed[v] * 1e3:8.1f} ms/step "
+              f"({cmed[ref] / cmed[v]:.3f}x stock)")
+    return med
+
+
+def bench_inference(config, repeats, calls):
+    cfg = CONFIGS[config]
+    torch.manual_seed(0)
+    stock = DecisionTransformerInferenceWrapper(stock_policy(False, cfg), inference_context=K).eval()
+    ours = DeFogInferenceWrapper(defog_policy(False, cfg), context_len=K).eval()
+    ctx = TensorDict({"observation": torch.randn(1, K, OBS), "action": torch.randn(1, K, ACT),
+                      "return_to_go": torch.randn(1, K, 1)}, [1])
+    t_counter = [0]
+
+    def ours_step():
+        t = t_counter[0]
+        t_counter[0] += 1
+        td = TensorDict({"observation": torch.randn(1, OBS), "return_to_go": torch.randn(1, 1),
+                         "drop_span": torch.zeros(1, 1, dtype=torch.long),
+                         "step_count": torch.full((1, 1), t)}, [1])
+        return ours(td)
+
+    def stock_step():
+        return stock(ctx.clone())
+
+    fns = {"torchrl_wrapper": stock_step, "defog_wrapper": ours_step}
+    times = {k: [] for k in fns}
+    cpu = {k: [] for k in fns}
+    with torch.no_grad():
+        for _ in range(K + 2):  # fill the DeFog context
+            ours_step()
+            stock_step()
+        for r in range(repeats):
+            for k in (fns if r % 2 == 0 else list(fns)[::-1]):
+                t0, c0 = time.perf_counter(), time.process_time()
+                for _ in range(calls):
+                    fns[k]()
+                times[k].append((time.perf_counter() - t0) / calls)
+                cpu[k].append((time.process_time() - c0) / calls)
+    med = {k: statistics.median(v) for k, v in times.items()}
+    cmed = {k: statistics.median(v) for k, v in cpu.items()}
+    print(f"\n[inference] config={config} batch 1, K={K} ({repeats} repeats x {calls} calls)")
+    for k, v in med.items():
+        print(f"  {k:16s} wall {v * 1e3:7.2f} ms/action ({v / med['torchrl_wrapper']:.3f}x torchrl)   "
+              f"cpu {cmed[k] * 1e3:7.2f} ms ({cmed[k] / cmed['torchrl_wrapper']:.3f}x torchrl)")
+    return med
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="small config only, few repeats")
+    parser.add_argument("--configs", nargs="+", choices=list(CONFIGS), default=None)
+    parser.add_argument("--threads", type=int, default=2,
+                        help="torch intra-op threads (1 gives steadier numbers on a shared machine)")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    warnings.filterwarnings("ignore")
+    configs = args.configs or (["small"] if args.quick else ["small", "paper"])
+    variants = ["dt", "defog", "defog_hf", "defog_mask", "odt", "odefog"]
+    for config in configs:
+        paper = config == "paper"
+        repeats = 3 if args.quick or paper else 7
+        steps = 1 if paper else (3 if args.quick else 10)
+        bench_training(config, variants if not paper else ["dt", "defog", "odt", "odefog"], repeats, steps)
+        bench_inference(config, repeats, 10 if paper else (30 if args.quick else 100))
+
+
+if __name__ == "__main__":
+    main()
