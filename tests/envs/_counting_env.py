@@ -17,11 +17,11 @@ from torchrl.envs import EnvBase
 class CountingEnv(EnvBase):
     """Counting env with batch size ``batch_size`` and per-sub-env episode ``lengths``."""
 
-    def __init__(self, lengths: Union[int, Sequence[int]] = 1000, batch_size=()):
-        super().__init__(batch_size=torch.Size(batch_size))
+    def __init__(self, lengths: Union[int, Sequence[int]] = 1000, batch_size=(), device="cpu"):
+        super().__init__(batch_size=torch.Size(batch_size), device=device)
         bs = self.batch_size
-        self.lengths = torch.as_tensor(lengths, dtype=torch.int64).expand(bs).clone()
-        self.count = torch.zeros(bs, dtype=torch.int64)
+        self.lengths = torch.as_tensor(lengths, dtype=torch.int64, device=device).expand(bs).clone()
+        self.count = torch.zeros(bs, dtype=torch.int64, device=device)
         scalar = (*bs, 1)
         self.observation_spec = Composite(
             observation=Unbounded(shape=scalar, dtype=torch.float32),
@@ -49,6 +49,7 @@ class CountingEnv(EnvBase):
                 "truncated": torch.zeros_like(done),
             },
             batch_size=self.batch_size,
+            device=self.device,
         )
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -71,4 +72,4 @@ class CountingEnv(EnvBase):
 
 def zero_policy(td: TensorDictBase) -> TensorDictBase:
     """Deterministic policy (``rollout`` without a policy would draw from the global RNG)."""
-    return td.set("action", torch.zeros((*td.batch_size, 1)))
+    return td.set("action", torch.zeros((*td.batch_size, 1), device=td.device))

@@ -146,6 +146,9 @@ def test_max_drop_span_clamps_reported_span_only():
     assert data["next", "frame_dropped"].all()
     env = counting(drop_rate=1.0, max_drop_span=3, seed=0)
     assert env.observation_spec["drop_span"].space.high.item() == 3
+    # the same on the tensor path (batches of more than 8 sub-envs)
+    data = rollout(counting(100, [12], drop_rate=1.0, max_drop_span=3, seed=0), 6)
+    assert (data["next", "drop_span"].squeeze(-1) == torch.tensor([1, 2, 3, 3, 3, 3])).all()
 
 
 def test_partial_resets_exact():
@@ -227,6 +230,25 @@ def test_python_and_tensor_draws_agree():
         py, *_ = t._draw_python(tables, counter, prev, torch.zeros(n, 1, dtype=torch.int64))
         u = counter_uniform(t._seed_signed, tables["t_streams"], counter)
         assert torch.equal(py, u < 0.5)
+
+
+DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_device_draws_match_cpu(device):
+    # on an accelerator every batch takes the tensor path; the pattern must match the CPU one
+    for n in (1, 3, 12):
+        data = {}
+        for dev in ("cpu", device):
+            env = TransformedEnv(
+                CountingEnv([4, 6, 9] * 4 if n == 12 else [4, 6, 9][:n], [n], device=dev),
+                FrameDropTransform(0.5, in_keys=HELD, seed=21),
+            )
+            data[dev] = rollout(env, 20).to("cpu")
+        check_hold_semantics(data[device])
+        for key in [("next", "frame_dropped"), ("next", "drop_span"), ("next", "observation")]:
+            assert torch.equal(data["cpu"][key], data[device][key])
 
 
 def test_set_seed_reseeds_drop_streams():

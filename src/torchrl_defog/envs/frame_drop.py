@@ -111,11 +111,19 @@ class FrameDropTransform(Transform):
         frame: target minus the cumulative true reward up to that frame. Compose a
         ``TargetReturn(target, out_keys=["return_to_go"], mode="reduce")`` *before* this
         transform and list ``"return_to_go"`` in ``in_keys``. ``TargetReturn`` computes the next
-        value from the current one, so the held (stale) value must not feed it: this transform
-        keeps the true latest value of every held entry in the state (under a private
-        ``"_frame_drop_true_<key>"`` entry) and restores it before the inner step, so everything
-        before it in the chain (and the base env) sees true values, and only what comes after
-        (the policy) sees held ones.
+        value from the current one, so the held (stale) value must not feed it: for every held
+        entry that the env below reads as a step input (its state spec, as ``return_to_go``
+        here), this transform keeps the true latest value in the state (under a private
+        ``"_frame_drop_true_<key>"`` entry) and restores it before the inner step. Everything
+        before it in the chain (and the base env) sees true values; only what comes after (the
+        policy) sees held ones. The true ``reward`` is never modified.
+
+    Performance:
+        Batches of up to 8 sub-envs on CPU draw in plain Python (same values as
+        ``counter_uniform``), larger or accelerator batches with vectorised tensor ops; either way
+        no per-step spec lookup or device sync. The held entries themselves are registered in
+        the state spec, so a :class:`~torchrl.envs.ParallelEnv` with the transform inside its
+        workers copies them to the workers at each step (one extra copy of the observation).
 
     Examples:
         >>> import torch
