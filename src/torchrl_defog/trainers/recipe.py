@@ -253,8 +253,9 @@ def train_run(
     if trainer.interrupted:
         paths["interrupted"] = True
         return paths
+    extra = {"distributed": _check_ranks(policy, sampler)} if dist.enabled else {}
     if dist.is_main:
-        save_checkpoint(out_dir / "final.pt", payload())
+        save_checkpoint(out_dir / "final.pt", {**payload(), **extra})
         if not finetune:
             save_checkpoint(out_dir / "main.pt", payload("main"))
     paths.update(final=out_dir / "final.pt", main=out_dir / "main.pt", logs=trainer.last_logs)
@@ -262,6 +263,27 @@ def train_run(
 
     cleanup_distributed(dist)
     return paths
+
+
+def _check_ranks(policy, sampler) -> dict:
+    """After DDP training: parameters must agree on every rank, drop masks must not."""
+    import torch.distributed as tdist
+
+    def checksum(t):
+        return torch.tensor([float(t.double().sum()), float((t.double() ** 2).sum())], dtype=torch.float64)
+
+    params = torch.stack([checksum(p.detach()) for p in policy.parameters()]).flatten()
+    mask = checksum(sampler.drop_mask.long()) if sampler.drop_mask is not None else torch.zeros(2, dtype=torch.float64)
+    world = tdist.get_world_size()
+    all_params = [torch.zeros_like(params) for _ in range(world)]
+    all_masks = [torch.zeros_like(mask) for _ in range(world)]
+    tdist.all_gather(all_params, params)
+    tdist.all_gather(all_masks, mask)
+    return {
+        "world_size": world,
+        "params_in_sync": all(torch.equal(all_params[0], p) for p in all_params),
+        "masks_differ": len({tuple(m.tolist()) for m in all_masks}) == world,
+    }
 
 
 def load_agent(path: Union[str, Path], name: Optional[str] = None) -> Agent:

@@ -189,9 +189,10 @@ class OfflineTrainer:
         if self._ddp is None or self._ddp_for is not self.optimizer:
             from torch.nn.parallel import DistributedDataParallel
 
-            # find_unused_parameters: GPT-2's token embedding (wte) is never used with
-            # inputs_embeds, and frozen parts change the used set between stages.
-            self._ddp = DistributedDataParallel(self.loss_module, find_unused_parameters=True)
+            # static_graph: the set of used parameters is fixed within a stage (GPT-2's token
+            # embedding is never used with inputs_embeds; OnlineDTLoss's temperature enters two
+            # loss terms); the wrapper is rebuilt when the freeze-trunk switch changes the set.
+            self._ddp = DistributedDataParallel(self.loss_module, static_graph=True)
             self._ddp_for = self.optimizer
         return self._ddp
 
