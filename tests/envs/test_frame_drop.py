@@ -123,7 +123,7 @@ def test_default_streams_differ_across_episodes():
 
 
 def test_rate_zero_is_a_noop_apart_from_added_keys():
-    base = rollout(TransformedEnv(CountingEnv([4, 6], [2]), StepCounter()), 15)
+    base = rollout(CountingEnv([4, 6], [2]), 15)
     data = rollout(counting([4, 6], [2], drop_rate=0.0, seed=0), 15)
     for key in ["observation", ("nested", "neg"), "done", ("next", "observation"), ("next", "reward"), ("next", "done")]:
         assert torch.equal(data[key], base[key])
