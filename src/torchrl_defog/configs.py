@@ -23,7 +23,7 @@ from .drop import check_rate
 
 __all__ = ["RunConfig", "PRESETS", "get_preset", "list_presets", "ENV_TARGETS"]
 
-METHODS = ("defog", "dt")
+METHODS = ("defog", "dt", "td3bc", "td3bc_masked")
 HEADS = ("gaussian", "deterministic")
 
 
@@ -47,7 +47,9 @@ class RunConfig:
 
     # -- method -------------------------------------------------------------------------------
     method: str = "defog"
-    """``defog`` (train-time dropping + drop-span embedding + freeze-trunk) or ``dt`` (vanilla)."""
+    """``defog`` (train-time dropping + drop-span embedding + freeze-trunk), ``dt`` (vanilla),
+    ``td3bc`` (TD3+BC on clean data) or ``td3bc_masked`` (TD3+BC on data dropped at
+    ``drop_rate``, the paper's Appendix C.1); the TD3+BC ones use the ``td3bc_*`` fields."""
     seed: int = 0
     """One seed fixes data masks, model init and evaluation drops."""
 
@@ -107,6 +109,25 @@ class RunConfig:
     num_threads: int = 0
     """torch intra-op threads (0 = torch default)."""
 
+    # -- TD3+BC baselines (method td3bc / td3bc_masked; TD3+BC paper defaults) ----------------
+    td3bc_alpha: float = 2.5
+    """Weight of the Q term against behaviour cloning."""
+    td3bc_tau: float = 0.005
+    """Polyak rate of the target networks."""
+    td3bc_policy_noise: float = 0.2
+    """Std of the target policy smoothing noise."""
+    td3bc_noise_clip: float = 0.5
+    """Clip of the target policy smoothing noise."""
+    td3bc_policy_freq: int = 2
+    """Actor and target updates once every this many critic updates."""
+    td3bc_gamma: float = 0.99
+    td3bc_lr: float = 3e-4
+    """Adam learning rate of actor and critics (no weight decay, warm-up or clipping)."""
+    td3bc_hidden: int = 256
+    """Width of the two hidden layers of actor and critics."""
+    td3bc_batch_size: int = 256
+    """Transitions per batch."""
+
     def __post_init__(self):
         self.validate()
 
@@ -134,6 +155,14 @@ class RunConfig:
             )
         if self.rtg_scale <= 0:
             raise ValueError(f"rtg_scale must be > 0, got {self.rtg_scale!r}")
+        for name in ("td3bc_policy_freq", "td3bc_hidden", "td3bc_batch_size"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        for name in ("td3bc_tau", "td3bc_gamma"):
+            check_rate(getattr(self, name), name)
+        for name in ("td3bc_alpha", "td3bc_policy_noise", "td3bc_noise_clip", "td3bc_lr"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         return self
 
     # -- (de)serialisation --------------------------------------------------------------------

@@ -50,7 +50,13 @@ def _model_kwargs(cfg: RunConfig, stats) -> dict:
 def build_policy(cfg: RunConfig, stats, model_kwargs: Optional[dict] = None):
     """The actor network and its ``ProbabilisticActor`` policy for ``cfg``.
 
-    ``method="dt"`` reads no drop span (a vanilla Decision Transformer input)."""
+    ``method="dt"`` reads no drop span (a vanilla Decision Transformer input); the TD3+BC
+    methods get their MLP ``Actor`` (see :mod:`~torchrl_defog.trainers.td3bc`)."""
+    if cfg.method.startswith("td3bc"):
+        from .td3bc import build_td3bc_actor
+
+        actor = build_td3bc_actor(cfg, stats, model_kwargs)
+        return actor.module, actor
     from ..modules import DeFogActor, OnlineDeFogActor, make_defog_policy
 
     kw = dict(model_kwargs or _model_kwargs(cfg, stats))
@@ -94,6 +100,8 @@ class Agent:
 
 
 def _inference_policy(cfg: RunConfig, policy):
+    if cfg.method.startswith("td3bc"):
+        return policy  # a plain Actor on the held observation: no context to keep
     from ..modules import DeFogInferenceWrapper
 
     return DeFogInferenceWrapper(policy, context_len=cfg.context_len)
@@ -167,6 +175,11 @@ def train_run(
                 f"dataset {cfg.dataset_id!r} was recorded on {info.env_id!r} but the config's env "
                 f"{cfg.env!r} is {expected!r}"
             )
+
+    if cfg.method.startswith("td3bc"):
+        from .td3bc import train_td3bc
+
+        return train_td3bc(cfg, out_dir, data=data, stats=stats, info=info, dist=dist, resume=resume, progress=progress)
 
     torch.manual_seed(cfg.seed)  # model init: identical on every rank
     model_kwargs = _model_kwargs(cfg, stats)
