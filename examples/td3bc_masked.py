@@ -25,6 +25,11 @@ runs the policy in the real environment under random frame dropping with
 Run: ``python examples/td3bc_masked.py --steps 50`` (synthetic Hopper-shaped data, seconds), or
 ``python examples/td3bc_masked.py --dataset defog/hopper/medium-v0 --steps 100000 --eval-episodes 10``
 (any Minari dataset readable by :func:`torchrl_defog.data.load_dataset`).
+
+The same networks and loss (:mod:`torchrl_defog.trainers.td3bc`) run inside the project's
+pipeline, with checkpoints, ``--resume`` and ``defog eval``:
+``defog train --method td3bc_masked --steps 100000 --out runs/td3bc_masked`` (``--method td3bc``
+for clean data).
 """
 from __future__ import annotations
 
@@ -35,14 +40,11 @@ from dataclasses import dataclass, field
 
 import torch
 from tensordict import TensorDict
-from tensordict.nn import TensorDictModule
-from torch import nn
-from torchrl.data import Bounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import Actor, ValueOperator
-from torchrl.objectives import SoftUpdate, TD3BCLoss
+from torchrl.objectives import SoftUpdate
 
 from torchrl_defog.data import make_defog_buffer
+from torchrl_defog.trainers.td3bc import make_td3bc_actor, make_td3bc_critic, make_td3bc_loss
 
 
 @dataclass
@@ -117,45 +119,6 @@ def synthetic_dataset(n: int, obs_dim: int = 11, act_dim: int = 3, episode_len: 
     )
 
 
-class Normalize(nn.Module):
-    """Standardises observations with the dataset's statistics (TD3+BC's state normalisation)."""
-
-    def __init__(self, mean: torch.Tensor, std: torch.Tensor):
-        super().__init__()
-        self.register_buffer("mean", mean)
-        self.register_buffer("std", std)
-
-    def forward(self, obs):
-        return (obs - self.mean) / self.std
-
-
-def mlp(in_dim: int, out_dim: int, hidden: int) -> nn.Sequential:
-    return nn.Sequential(
-        nn.Linear(in_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, out_dim)
-    )
-
-
-class Critic(nn.Module):
-    def __init__(self, norm: Normalize, obs_dim: int, act_dim: int, hidden: int):
-        super().__init__()
-        self.norm, self.net = norm, mlp(obs_dim + act_dim, 1, hidden)
-
-    def forward(self, obs, action):
-        return self.net(torch.cat([self.norm(obs), action], -1))
-
-
-class Affine(nn.Module):
-    """Maps tanh's [-1, 1] to the action bounds."""
-
-    def __init__(self, scale: torch.Tensor, loc: torch.Tensor):
-        super().__init__()
-        self.register_buffer("scale", scale)
-        self.register_buffer("loc", loc)
-
-    def forward(self, x):
-        return x * self.scale + self.loc
-
-
 def evaluate(actor, args: Args) -> dict:
     """Mean return per test drop rate, the policy acting on the frames it is delivered."""
     from torchrl.envs import Compose, DoubleToFloat, GymEnv, TransformedEnv
@@ -199,30 +162,19 @@ def main(args: Args) -> dict:
         seed=args.seed,
     )
     obs, act = data["observation"], data["action"]
-    obs_dim, act_dim = obs.shape[-1], act.shape[-1]
     low, high = act.min(0).values.floor(), act.max(0).values.ceil()  # [-1, 1] for MuJoCo data
-    norm = Normalize(obs.mean(0), obs.std(0).clamp_min(1e-3))
+    obs_mean, obs_std = obs.mean(0), obs.std(0).clamp_min(1e-3)  # TD3+BC's state normalisation
 
     # -- networks: deterministic tanh actor, twin critics (TorchRL builds the second) -------
-    spec = Bounded(low, high, (act_dim,))
-    actor_net = nn.Sequential(norm, mlp(obs_dim, act_dim, args.hidden), nn.Tanh())
-    scale, loc = (high - low) / 2, (high + low) / 2
-    actor = Actor(
-        nn.Sequential(actor_net, Affine(scale, loc)), in_keys=["observation"], out_keys=["action"], spec=spec
-    )
-    critic = ValueOperator(Critic(norm, obs_dim, act_dim, args.hidden), in_keys=["observation", "action"])
+    # Both standardise the observation with the dataset's statistics inside the module.
+    actor = make_td3bc_actor(obs_mean, obs_std, low, high, hidden=args.hidden)
+    critic = make_td3bc_critic(obs_mean, obs_std, act.shape[-1], hidden=args.hidden)
 
-    # -- loss, target networks, optimisers -----------------------------------------------
-    loss_fn = TD3BCLoss(
-        actor,
-        critic,
-        action_spec=spec,
-        policy_noise=args.policy_noise,
-        noise_clip=args.noise_clip,
-        alpha=args.alpha,
-        loss_function="l2",
+    # -- loss (TorchRL's TD3BCLoss, TD(0) target), target networks, optimisers --------------
+    loss_fn = make_td3bc_loss(
+        actor, critic, alpha=args.alpha, policy_noise=args.policy_noise, noise_clip=args.noise_clip,
+        gamma=args.gamma,
     )
-    loss_fn.make_value_estimator(gamma=args.gamma)
     target_update = SoftUpdate(loss_fn, tau=args.tau)
     actor_opt = torch.optim.Adam(loss_fn.actor_network_params.values(True, True), lr=args.actor_lr)
     critic_opt = torch.optim.Adam(loss_fn.qvalue_network_params.values(True, True), lr=args.critic_lr)
