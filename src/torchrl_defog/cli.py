@@ -15,6 +15,7 @@ SUBCOMMANDS: dict[str, str] = {
     "train": "torchrl_defog.trainers.train_cmd",
     "eval": "torchrl_defog.eval.eval_cmd",
     "plot": "torchrl_defog.eval.plot_cmd",
+    "render": "torchrl_defog.eval.render_cmd",
     "quickstart": "torchrl_defog.quickstart",
 }
 
