@@ -54,12 +54,15 @@ __all__ = [
 
 
 def datasets_root(root: str | os.PathLike | None = None) -> Path:
-    """``root``, else ``$MINARI_DATASETS_PATH``, else ``~/.minari/datasets`` (Minari's rule)."""
+    """``root``, else ``$MINARI_DATASETS_PATH``, else ``~/.minari/datasets`` (Minari's rule).
+
+    Always absolute: Minari joins a relative root onto paths it already joined with it.
+    """
     if root is not None:
-        return Path(root).expanduser()
+        return Path(root).expanduser().resolve()
     env = os.environ.get("MINARI_DATASETS_PATH")
     if env:
-        return Path(env).expanduser()
+        return Path(env).expanduser().resolve()
     return Path.home() / ".minari" / "datasets"
 
 
