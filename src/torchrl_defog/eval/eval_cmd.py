@@ -14,6 +14,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--drop-rates", default="0,0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9")
     p.add_argument("--markov", default=None, metavar="P_DD",
                    help="use Markov drops with this p_drop_to_drop (stationary rate = each drop rate)")
+    p.add_argument("--env", default=None, help="evaluate on this env (default: the checkpoint's)")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--max-steps", type=int, default=1000)
     p.add_argument("--seed", type=int, default=0)
@@ -25,9 +26,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def parse_rates(text: str):
     from ..drop import check_rate
 
-    rates = [check_rate(float(t), "drop rate") for t in text.replace(" ", "").split(",") if t]
+    try:
+        rates = [check_rate(float(t), "drop rate") for t in text.replace(" ", "").split(",") if t]
+    except ValueError as err:
+        raise ValueError(f"--drop-rates {text!r}: {err}") from None
     if not rates:
         raise ValueError(f"no drop rates in {text!r}")
+    if len(set(rates)) != len(rates):
+        raise ValueError(f"duplicate drop rates in {text!r}")
     return rates
 
 
@@ -44,21 +50,40 @@ def markov_with_rate(rate: float, p_dd: float):
     return MarkovDrop(p_kd, p_dd)
 
 
-def evaluate_checkpoints(specs, *, drop_rates, episodes, max_steps, seed, target_return, out, progress=True, markov=None):
+def check_agent_env(agent, env: str) -> None:
+    """A checkpoint can only act in an env with its observation / action sizes."""
+    import gymnasium as gym
+
+    from ..datasets.registry import env_entry
+
+    spec = env_entry(env)
+    probe = gym.make(spec.env_id)
+    obs_dim, act_dim = probe.observation_space.shape[0], probe.action_space.shape[0]
+    probe.close()
+    if (obs_dim, act_dim) != (int(agent.stats.obs_dim), int(agent.stats.act_dim)):
+        raise ValueError(
+            f"checkpoint {str(agent.path)!r} was trained on {agent.cfg.env!r} (observation size "
+            f"{int(agent.stats.obs_dim)}, action size {int(agent.stats.act_dim)}) and cannot act in "
+            f"{spec.env_id!r} (observation size {obs_dim}, action size {act_dim})"
+        )
+
+
+def evaluate_checkpoints(specs, *, drop_rates, episodes, max_steps, seed, target_return, out, progress=True,
+                         markov=None, env=None):
     from ..trainers.recipe import load_agent
     from .plot import plot_drop_curves
     from .sweep import evaluate_drop_rates
 
     out = Path(out)
     sweeps = []
-    env_ids = set()
     for spec in specs:
         name, _, path = spec.rpartition("=")
         agent = load_agent(path, name=name or None)
-        env_ids.add(agent.cfg.env)
+        agent_env = env or agent.cfg.env
+        check_agent_env(agent, agent_env)
         conds = drop_rates if markov is None else [markov_with_rate(r, markov) for r in drop_rates]
         sweep = evaluate_drop_rates(
-            agent.inference, agent.cfg.env, drop_rates=conds, episodes=episodes, seed=seed,
+            agent.inference, agent_env, drop_rates=conds, episodes=episodes, seed=seed,
             target_return=target_return or agent.cfg.target_return, max_steps=max_steps,
             agent=agent.name, progress=progress,
         )
@@ -78,6 +103,7 @@ def run(args: argparse.Namespace) -> int:
             args.checkpoints, drop_rates=rates, episodes=args.episodes, max_steps=args.max_steps,
             seed=args.seed, target_return=args.target_return, out=args.out,
             progress=not args.no_progress, markov=None if args.markov is None else float(args.markov),
+            env=args.env,
         )
     except (ValueError, FileNotFoundError) as err:
         print(f"defog eval: error: {err}", file=sys.stderr)
@@ -89,10 +115,11 @@ def run(args: argparse.Namespace) -> int:
 
 
 def format_table(rows) -> str:
-    head = f"{'agent':<16}{'drop':>6}{'return':>10}{'± sem':>9}{'norm':>8}"
+    w = max([len("agent")] + [len(r["agent"]) for r in rows]) + 2
+    head = f"{'agent':<{w}}{'drop':>6}{'return':>10}{'± sem':>9}{'norm':>8}"
     lines = [head]
     for r in rows:
         lines.append(
-            f"{r['agent']:<16}{r['condition']:>6}{r['return_mean']:>10.1f}{r['return_sem']:>9.1f}{r['normalized_mean']:>8.1f}"
+            f"{r['agent']:<{w}}{r['condition']:>6}{r['return_mean']:>10.1f}{r['return_sem']:>9.1f}{r['normalized_mean']:>8.1f}"
         )
     return "\n".join(lines)

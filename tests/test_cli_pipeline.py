@@ -1,0 +1,83 @@
+"""The CLI end to end on a tiny dataset: collect -> train (both stages) -> eval -> plot, quickstart."""
+import json
+
+import pytest
+
+from torchrl_defog.cli import main
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cli")
+    data = root / "data"
+    assert main(["collect", "--env", "hopper", "--level", "medium", "--steps", "1200", "--out", str(data),
+                 "--no-progress"]) == 0
+    common = ["--preset", "tiny", "--dataset-root", str(data), "--no-progress", "--logger", "csv"]
+    assert main(["train", *common, "--out", str(root / "defog")]) == 0
+    assert main(["train", *common, "--method", "dt", "--out", str(root / "dt")]) == 0
+    return root
+
+
+def test_train_outputs(trained):
+    for f in ("final.pt", "main.pt", "checkpoint.pt", "config.json"):
+        assert (trained / "defog" / f).exists()
+    assert json.loads((trained / "defog" / "config.json").read_text())["method"] == "defog"
+    # TorchRL CSV logger wrote the losses
+    assert list((trained / "defog" / "logs").rglob("loss.csv"))
+
+
+def test_eval_and_plot(trained, capsys):
+    out = trained / "eval"
+    rc = main(["eval", f"DeFog={trained / 'defog' / 'final.pt'}", f"DT={trained / 'dt' / 'final.pt'}",
+               "--drop-rates", "0,0.8", "--episodes", "2", "--max-steps", "20", "--out", str(out),
+               "--no-progress"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "DeFog" in text and "DT" in text
+    assert (out / "drop_curve.png").stat().st_size > 1000
+    rows = json.loads((out / "DeFog.json").read_text())["summary"]
+    assert [r["drop_rate"] for r in rows] == [0.0, 0.8]
+    assert main(["plot", str(out / "DeFog.json"), str(out / "DT.json"), "--out", str(out / "p.png")]) == 0
+    assert (out / "p.png").exists()
+
+
+def test_resume_flag_and_existing_run(trained, capsys):
+    common = ["train", "--preset", "tiny", "--dataset-root", str(trained / "data"), "--no-progress",
+              "--out", str(trained / "defog")]
+    assert main(common) == 2  # refuses to overwrite a run
+    assert "--resume" in capsys.readouterr().err
+    assert main([*common, "--resume"]) == 0  # already finished: resumes at the end, nothing to do
+
+
+@pytest.mark.parametrize("argv, msg", [
+    (["train", "--preset", "hopper-tiny", "--out", "x"], "unknown preset"),
+    (["train", "--preset", "tiny", "--drop-rate", "1.5", "--out", "x"], "drop_rate"),
+    (["train", "--preset", "tiny", "--target-return", "-100", "--out", "x"], "target_return"),
+    (["train", "--preset", "tiny", "--set", "nope=1", "--out", "x"], "unknown config field"),
+])
+def test_bad_train_input(argv, msg, capsys):
+    assert main(argv) == 2
+    assert msg in capsys.readouterr().err
+
+
+def test_bad_eval_input(trained, capsys):
+    ck = str(trained / "defog" / "final.pt")
+    assert main(["eval", ck, "--drop-rates", "0,1.2", "--out", str(trained / "e2")]) == 2
+    assert "drop rate" in capsys.readouterr().err
+    assert main(["eval", ck, "--env", "walker2d", "--out", str(trained / "e3")]) == 2
+    err = capsys.readouterr().err
+    assert "trained on 'hopper'" in err and "Walker2d-v5" in err
+    assert main(["eval", str(trained / "missing.pt"), "--out", str(trained / "e4")]) == 2
+
+
+def test_quickstart_tiny(tmp_path, capsys):
+    rc = main(["quickstart", "--out", str(tmp_path / "qs"), "--preset", "tiny", "--data-steps", "1200",
+               "--drop-rates", "0,0.9", "--max-steps", "15", "--episodes", "2", "--no-progress"])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "DeFog (no finetune)" in out and "plot:" in out
+    assert (tmp_path / "qs" / "eval" / "drop_curve.png").exists()
+    # a second run reuses everything
+    assert main(["quickstart", "--out", str(tmp_path / "qs"), "--preset", "tiny", "--drop-rates", "0,0.9",
+                 "--max-steps", "15", "--episodes", "2", "--no-progress"]) == 0
+    assert "reusing trained defog" in capsys.readouterr().out
