@@ -216,3 +216,24 @@ def test_cli_render_errors(tiny_checkpoint, tmp_path, capsys):
     assert rc == 2
     assert "does not match the checkpoint's env 'hopper'" in capsys.readouterr().err
     assert main(["render", str(tiny_checkpoint), "--no-video"]) == 2
+
+
+@needs_gl
+def test_headless_fallback_when_mujoco_was_imported_first():
+    # `defog render` imports torchrl (which imports mujoco, picking GLFW) before this module:
+    # with MUJOCO_GL unset and no display the renderer must still find EGL / OSMesa.
+    import subprocess
+    import sys
+
+    code = (
+        "import torchrl.envs, mujoco\n"
+        "from torchrl_defog.eval.render import GhostRenderer\n"
+        "import os\n"
+        "with GhostRenderer('hopper', width=16, height=16) as r:\n"
+        "    img = r.render(r.model.qpos0)\n"
+        "print(img.shape, os.environ['MUJOCO_GL'])\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY", "PYOPENGL_PLATFORM")}
+    proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.split("\n")[-2].startswith("(16, 16, 3) ")

@@ -33,8 +33,10 @@ The ghost's state:
 Headless rendering:
     MuJoCo reads ``MUJOCO_GL`` when it is first imported. ``MUJOCO_GL=egl`` works headless
     (software rendering through Mesa's EGL where no GPU is present). ``MUJOCO_GL=osmesa``
-    is the alternative (Debian: ``apt-get install libosmesa6``). Importing this module sets
-    ``MUJOCO_GL=egl`` when it is unset, mujoco is not imported yet and no display is present.
+    is the alternative (Debian: ``apt-get install libosmesa6``). With ``MUJOCO_GL`` unset and
+    no display, this module picks EGL (else OSMesa) itself: it sets ``MUJOCO_GL=egl`` when
+    imported before mujoco, and otherwise (torchrl imports mujoco) points mujoco's ``Renderer``
+    at the EGL / OSMesa context when the first :class:`GhostRenderer` is made.
     Rendering needs the ``render`` extra (``pip install torchrl_defog[render]``: Pillow and
     imageio); MP4 also needs an encoder (``pip install imageio-ffmpeg``), else a GIF is
     written. :func:`render_unavailable_reason` says why rendering does not work here.
@@ -72,15 +74,42 @@ __all__ = [
 ]
 
 
+def _headless() -> bool:
+    return sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
 def _default_gl() -> None:
     # MuJoCo picks its GL backend when first imported; headless Linux needs egl or osmesa.
-    if "mujoco" in sys.modules or os.environ.get("MUJOCO_GL"):
-        return
-    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+    if "mujoco" not in sys.modules and not os.environ.get("MUJOCO_GL") and _headless():
         os.environ["MUJOCO_GL"] = "egl"
 
 
 _default_gl()
+
+
+def _headless_gl_fallback() -> Optional[str]:
+    """MUJOCO_GL unset on a headless Linux machine, but mujoco already imported (importing
+    torchrl imports it) with its default GLFW backend, which needs a display: point mujoco's
+    ``Renderer`` at its EGL context, else OSMesa, whichever opens. Returns the backend used."""
+    if os.environ.get("MUJOCO_GL") or not _headless():
+        return None
+    import importlib
+
+    try:
+        from mujoco.rendering.classic import gl_context
+    except ImportError:
+        return None
+    for name in ("egl", "osmesa"):
+        try:
+            module = importlib.import_module(f"mujoco.{name}")
+            probe = module.GLContext(1, 1)
+            probe.free()
+        except Exception:
+            continue
+        gl_context.GLContext = module.GLContext
+        os.environ["MUJOCO_GL"] = name
+        return name
+    return None
 
 # true body: the paper's purple-blue; observed ghost: translucent orange
 TRUE_RGBA = (0.42, 0.36, 0.86, 1.0)
@@ -332,7 +361,8 @@ def record_rollout(
                     held_x = float(mj.data.qpos[0])  # delivered: the ghost moves to the true x
                 frames.append(_frame(nxt, mj.data, held_x, float(nxt.get("reward").reshape(()))))
                 if bool(nxt.get("done").reshape(())):
-                    done = True
+                    # ended by the env (not by reaching ``steps``, which truncates too)
+                    done = bool(nxt.get("terminated").reshape(())) or len(frames) - 1 < steps
                     break
                 td = step_mdp(td)
         dt = float(mj.dt)
@@ -413,6 +443,7 @@ class GhostRenderer:
         self.ghost_rgba = np.asarray(ghost_rgba, dtype=np.float32)
         self._data = mujoco.MjData(self.model)
         self._ghost = mujoco.MjData(self.model)
+        _headless_gl_fallback()
         try:
             self._renderer = mujoco.Renderer(self.model, height=self.height, width=self.width)
         except Exception as err:  # GL errors come as ImportError, RuntimeError, mujoco.FatalError, ...
@@ -518,8 +549,12 @@ def render_frames(
     captions: bool = True,
     font_size: Optional[int] = None,
     renderer: Optional[GhostRenderer] = None,
+    ghost_when_delivered: bool = False,
 ) -> List[np.ndarray]:
     """Images ``[height, width, 3]`` (uint8) of the frames ``indices`` (default: all) of ``record``.
+
+    The ghost is drawn where the frame is stale (drop span > 0); at delivered frames it would
+    coincide with the true body (``ghost_when_delivered=True`` draws it anyway).
 
     With ``captions`` the bottom of each image is a white band with :func:`caption_lines`
     (the scene fills the rest), so the output size is exactly ``height x width``.
@@ -541,7 +576,7 @@ def render_frames(
     out = []
     try:
         for t in idx:
-            gq, gv = record.ghost(t)
+            gq, gv = record.ghost(t) if (ghost_when_delivered or record.drop_span[t] > 0) else (None, None)
             img = renderer.render(record.true_qpos[t], record.true_qvel[t], ghost_qpos=gq, ghost_qvel=gv)
             if captions:
                 canvas = Image.new("RGB", (width, height), (255, 255, 255))

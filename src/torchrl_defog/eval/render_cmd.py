@@ -41,12 +41,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="take the strip's frames from frames START..STOP-1 (e.g. consecutive frames)")
     p.add_argument("--strip-size", type=_size, default=None, metavar="WxH", help="strip frame size (default: --size)")
     p.add_argument("--no-captions", action="store_true")
+    p.add_argument("--num-threads", type=int, default=None, help="torch threads for the policy")
 
 
 def run(args: argparse.Namespace) -> int:
     from .render import RenderUnavailableError, render_checkpoint
 
     process = None
+    if args.num_threads:
+        import torch
+
+        torch.set_num_threads(args.num_threads)
     try:
         if args.markov is not None:
             from .eval_cmd import markov_with_rate
