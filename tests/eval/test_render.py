@@ -237,3 +237,16 @@ def test_headless_fallback_when_mujoco_was_imported_first():
     proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert proc.stdout.split("\n")[-2].startswith("(16, 16, 3) ")
+
+
+@needs_gl
+def test_mp4_when_an_encoder_is_installed(tmp_path):
+    pytest.importorskip("imageio_ffmpeg", reason="no MP4 encoder installed (pip install imageio-ffmpeg)")
+    import imageio.v2 as iio
+
+    frames = [np.full((31, 41, 3), 20 * i, dtype=np.uint8) for i in range(6)]
+    out = save_video(frames, tmp_path / "v.mp4", fps=10)
+    assert out.suffix == ".mp4"
+    reader = iio.get_reader(str(out))
+    assert reader.get_meta_data()["size"] == (40, 30)  # cropped to even sizes for yuv420p
+    assert sum(1 for _ in reader) == 6
