@@ -238,5 +238,8 @@ def test_bad_config_and_ddp(tiny_dataset_root, tmp_path):
     with pytest.raises(NotImplementedError, match="one process"):
         td3bc_mod.train_td3bc(_cfg(tiny_dataset_root), tmp_path, data=None, stats=None, info=None,
                               dist=DistInfo(rank=0, world_size=2))
+    frames = TensorDict({"observation": torch.zeros(4, 4, 84, 84), "action": torch.zeros(4, 1, dtype=torch.int64)}, [4])
+    with pytest.raises(ValueError, match="continuous actions.*int64"):
+        td3bc_mod.train_td3bc(_cfg(tiny_dataset_root), tmp_path, data=frames, stats=None, info=None)
     # DeFog's defaults are untouched by the TD3+BC fields
     assert RunConfig().method == "defog" and get_preset("hopper-medium-small").lr == 1e-3

@@ -298,6 +298,12 @@ def train_td3bc(cfg, out_dir, *, data, stats, info, dist=None, resume: bool = Fa
     dist = dist or DistInfo()
     if dist.enabled:
         raise NotImplementedError(f"method {cfg.method!r} trains on one process; launch it without torchrun")
+    obs, act = data["observation"], data["action"]
+    if obs.ndim != 2 or act.ndim != 2 or not act.is_floating_point():
+        raise ValueError(
+            f"method {cfg.method!r} needs flat observations and continuous actions (MuJoCo), got "
+            f"observation {tuple(obs.shape[1:])} and action {tuple(act.shape[1:])} of dtype {act.dtype}"
+        )
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     ckpt_path = out_dir / "checkpoint.pt"
