@@ -81,6 +81,9 @@ class RunConfig:
     # -- train-time dropping ------------------------------------------------------------------
     drop_rate: float = 0.5
     """Main-stage train-time drop rate (ignored for method=dt)."""
+    drop_rate_start: Optional[float] = None
+    """If set, the main-stage rate rises linearly from this to ``drop_rate`` over the main stage
+    (the paper's Atari "0-0.8 linear increase"); None keeps ``drop_rate`` constant."""
     update_interval: int = 100
     """Re-draw the dataset drop mask every this many sampled batches (paper: 100)."""
     length_weighted: bool = True
@@ -138,6 +141,9 @@ class RunConfig:
             raise ValueError(f"head must be one of {HEADS}, got {self.head!r}")
         check_rate(self.drop_rate, "drop_rate")
         check_rate(self.finetune_drop_rate, "finetune_drop_rate")
+        if self.drop_rate_start is not None:
+            self.drop_rate_start = float(self.drop_rate_start)  # `--set` passes text
+            check_rate(self.drop_rate_start, "drop_rate_start")
         for r in self.eval_drop_rates:
             check_rate(r, "eval_drop_rates")
         for name in ("hidden", "n_layer", "n_head", "context_len", "batch_size", "max_drop_span",
@@ -262,6 +268,43 @@ def _build_presets() -> Dict[str, RunConfig]:
         eval_episodes=2, eval_drop_rates=(0.0, 0.8), eval_max_steps=50, log_every=5,
         checkpoint_every=10, target_return=4000.0, drop_rate=0.5, finetune_drop_rate=0.8,
     )
+    out.update(_atari_presets())
+    return out
+
+
+# Paper, Appendix B.2 (Atari): target return, training drop rate (start, end), finetuning rate.
+_ATARI_TABLE = {
+    "qbert": (14000.0, (None, 0.4), 0.5),
+    "seaquest": (1150.0, (0.0, 0.8), 0.8),
+    "breakout": (90.0, (0.0, 0.8), 0.8),
+}
+# return-to-go divisor per game (returns of order 1-10 at the model input)
+_ATARI_RTG_SCALE = {"qbert": 1000.0, "seaquest": 100.0, "breakout": 10.0}
+_ATARI_PAPER = dict(
+    hidden=128, n_layer=6, n_head=8, context_len=30, dropout=0.1, lr=6e-4, weight_decay=0.1,
+    batch_size=128, grad_clip=1.0, update_interval=1000, steps=100_000, finetune_steps=20_000,
+    warmup_steps=10_000, max_drop_span=100, timestep_embedding=True, max_timestep=10_000,
+    eval_episodes=10, eval_max_steps=27_000, checkpoint_every=5_000, log_every=100,
+)
+# Sized for one CPU thread: ~0.2 s per step (the CNN dominates), a few minutes per run.
+_ATARI_SMALL = dict(
+    hidden=64, n_layer=2, n_head=2, context_len=8, dropout=0.1, lr=6e-4, weight_decay=0.1,
+    batch_size=16, grad_clip=1.0, update_interval=50, steps=800, finetune_steps=200,
+    warmup_steps=100, max_drop_span=32, timestep_embedding=True, max_timestep=2048,
+    eval_episodes=3, eval_max_steps=1000, checkpoint_every=200, log_every=50,
+)
+
+
+def _atari_presets() -> Dict[str, RunConfig]:
+    out = {}
+    for game, (target, (start, rate), ft_rate) in _ATARI_TABLE.items():
+        for level in ("expert", "medium", "mixed"):
+            base = dict(
+                env=game, level=level, target_return=target, drop_rate=rate, drop_rate_start=start,
+                finetune_drop_rate=ft_rate, rtg_scale=_ATARI_RTG_SCALE[game],
+            )
+            out[f"{game}-{level}"] = RunConfig(**base, **_ATARI_PAPER)
+            out[f"{game}-{level}-small"] = RunConfig(**base, **_ATARI_SMALL)
     return out
 
 

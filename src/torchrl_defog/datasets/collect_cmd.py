@@ -4,14 +4,17 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .registry import ENVS, LEVELS
+from .registry import ATARI_ENVS, ATARI_LEVELS, ENVS, LEVELS
 
 HELP = "generate a D4RL-like Minari dataset (expert / medium / medium-replay / random)"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--env", default="hopper", choices=sorted(ENVS))
-    p.add_argument("--level", default="medium", choices=LEVELS)
+    p.add_argument("--env", default="hopper", choices=sorted(ENVS) + sorted(ATARI_ENVS))
+    p.add_argument(
+        "--level", default="medium", choices=list(dict.fromkeys(LEVELS + ATARI_LEVELS)),
+        help="MuJoCo: expert / medium / medium-replay / random; Atari: expert / medium / mixed",
+    )
     size = p.add_mutually_exclusive_group()
     size.add_argument("--episodes", type=int, default=None, help="number of episodes")
     size.add_argument(
@@ -29,15 +32,30 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+def _collect_atari(args: argparse.Namespace):
+    from .atari import collect_atari_dataset
+
+    if args.steps is not None:
+        raise ValueError("Atari datasets are sized by --episodes, not --steps")
+    return collect_atari_dataset(
+        args.env, args.level, episodes=2 if args.tiny else args.episodes, seed=args.seed,
+        out=args.out, overwrite=args.overwrite, progress=not args.no_progress,
+        **({"max_episode_steps": 150} if args.tiny else {}),
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     from .generate import collect_dataset
 
     try:
-        r = collect_dataset(
-            args.env, args.level, episodes=args.episodes, steps=args.steps, seed=args.seed,
-            out=args.out, size="tiny" if args.tiny else "default", overwrite=args.overwrite,
-            progress=not args.no_progress,
-        )
+        if args.env in ATARI_ENVS:
+            r = _collect_atari(args)
+        else:
+            r = collect_dataset(
+                args.env, args.level, episodes=args.episodes, steps=args.steps, seed=args.seed,
+                out=args.out, size="tiny" if args.tiny else "default", overwrite=args.overwrite,
+                progress=not args.no_progress,
+            )
     except (ValueError, FileExistsError, FileNotFoundError) as err:
         print(f"defog collect: error: {err}", file=sys.stderr)
         return 2

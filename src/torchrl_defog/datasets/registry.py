@@ -5,7 +5,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["EnvEntry", "ENVS", "LEVELS", "env_entry", "check_level", "normalized_score"]
+__all__ = ["EnvEntry", "ENVS", "ATARI_ENVS", "ATARI_LEVELS", "LEVELS", "env_entry", "check_level", "normalized_score"]
 
 
 @dataclass(frozen=True)
@@ -28,16 +28,26 @@ ENVS: dict[str, EnvEntry] = {
 LEVELS = ("expert", "medium", "medium-replay", "random")
 
 
+# Atari games (random / human reference scores); datasets made by datasets/atari.py
+ATARI_ENVS: dict[str, EnvEntry] = {
+    "breakout": EnvEntry("breakout", "ALE/Breakout-v5", 1.7, 30.5),
+    "qbert": EnvEntry("qbert", "ALE/Qbert-v5", 163.9, 13455.0),
+    "seaquest": EnvEntry("seaquest", "ALE/Seaquest-v5", 68.4, 42054.7),
+}
+ATARI_LEVELS = ("expert", "medium", "mixed")
+
+
 def env_entry(env: str) -> EnvEntry:
-    """Look ``env`` up by short name (``"hopper"``) or gymnasium id (``"Hopper-v5"``)."""
+    """Look ``env`` up by short name (``"hopper"``, ``"breakout"``) or gymnasium id (``"Hopper-v5"``)."""
     key = str(env).lower()
-    if key in ENVS:
-        return ENVS[key]
-    for entry in ENVS.values():
-        if entry.env_id.lower() == key:
-            return entry
+    for table in (ENVS, ATARI_ENVS):
+        if key in table:
+            return table[key]
+        for entry in table.values():
+            if entry.env_id.lower() == key:
+                return entry
     raise ValueError(
-        f"unknown env {env!r}; expected one of {sorted(ENVS)} "
+        f"unknown env {env!r}; expected one of {sorted(ENVS) + sorted(ATARI_ENVS)} "
         f"(or {sorted(e.env_id for e in ENVS.values())})"
     )
 

@@ -124,12 +124,16 @@ def make_eval_env(
     seed: int,
     max_steps: int = 1000,
     hold_keys=("observation", "return_to_go"),
+    env_factory: Optional[Callable] = None,
 ):
     """The evaluation pipeline: N gymnasium envs (one per episode) as one TorchRL batched env.
 
     ``GymWrapper(SyncVectorEnv)`` -> ``DoubleToFloat`` -> ``StepCounter`` -> ``InitTracker`` ->
     ``TargetReturn(target, mode="reduce")`` -> ``FrameDropTransform`` (holds observation and
     return-to-go; one rate and one stream per sub-env).
+
+    ``env_factory(env_seeds)``, if given, builds the batched base env instead of the gymnasium
+    ``SyncVectorEnv`` (e.g. :func:`~torchrl_defog.envs.atari.make_atari_env`'s preprocessed ALE).
     """
     import gymnasium as gym
     from torchrl.envs import Compose, DoubleToFloat, InitTracker, StepCounter, TargetReturn, TransformedEnv
@@ -142,14 +146,17 @@ def make_eval_env(
         raise ValueError(
             f"env_seeds ({n}), processes ({len(processes)}) and stream_ids ({len(stream_ids)}) must have one entry per sub-env"
         )
-    vec = gym.vector.SyncVectorEnv(
-        [lambda: gym.make(env_id) for _ in range(n)],
-        autoreset_mode=gym.vector.AutoresetMode.DISABLED,
-    )
-    # Seed every sub-env once with its own episode seed; later partial resets continue that
-    # sub-env's own RNG, so nothing depends on the sub-env's position in the batch.
-    vec.reset(seed=[int(s) for s in env_seeds])
-    base = GymWrapper(vec)
+    if env_factory is not None:
+        base = env_factory([int(s) for s in env_seeds])
+    else:
+        vec = gym.vector.SyncVectorEnv(
+            [lambda: gym.make(env_id) for _ in range(n)],
+            autoreset_mode=gym.vector.AutoresetMode.DISABLED,
+        )
+        # Seed every sub-env once with its own episode seed; later partial resets continue that
+        # sub-env's own RNG, so nothing depends on the sub-env's position in the batch.
+        vec.reset(seed=[int(s) for s in env_seeds])
+        base = GymWrapper(vec)
     drop_rates, procs = _split_processes(processes)
     return TransformedEnv(
         base,
@@ -195,6 +202,7 @@ def evaluate_drop_rates(
     agent: str = "agent",
     progress: bool = True,
     chunk_size: Optional[int] = None,
+    env_factory: Optional[Callable] = None,
 ) -> DropRateSweep:
     """Evaluate ``policy`` at every test drop rate, ``episodes`` episodes each.
 
@@ -210,6 +218,9 @@ def evaluate_drop_rates(
         max_steps: episode cap.
         chunk_size: at most this many sub-envs in one batched env (memory / latency); results
             do not depend on it.
+        env_factory: ``env_seeds -> batched TorchRL env`` building the base env (see
+            :func:`make_eval_env`); defaults to the preprocessed ALE pipeline for Atari games
+            and to gymnasium envs otherwise.
 
     Returns:
         a :class:`DropRateSweep` with raw and D4RL-normalised returns.
@@ -232,6 +243,10 @@ def evaluate_drop_rates(
     if not target_return > 0:
         raise ValueError(f"target_return must be positive, got {target_return!r}")
     spec = env_entry(env)
+    if env_factory is None and spec.env_id.startswith("ALE/"):
+        from ..trainers.atari_recipe import env_factory as atari_env_factory
+
+        env_factory = atari_env_factory(spec.name)
     processes = [p if isinstance(p, DropProcess) else as_drop_process(p) for p in drop_rates]
     jobs = [(ci, e) for ci in range(len(processes)) for e in range(int(episodes))]
     sweep = DropRateSweep(
@@ -249,7 +264,9 @@ def evaluate_drop_rates(
         bar = tqdm(total=len(jobs), desc=f"eval {agent}", unit="ep", dynamic_ncols=True)
     results = {}
     for group in groups:
-        results.update(_run_group(policy, spec.env_id, group, processes, seed, target_return, max_steps, bar))
+        results.update(_run_group(
+            policy, spec.env_id, group, processes, seed, target_return, max_steps, bar, env_factory
+        ))
     if bar is not None:
         bar.close()
     for ci, e in jobs:
@@ -281,7 +298,7 @@ def _group_jobs(jobs, processes, chunk):
     return [g for g in groups if g]
 
 
-def _run_group(policy, env_id, group, processes, seed, target_return, max_steps, bar):
+def _run_group(policy, env_id, group, processes, seed, target_return, max_steps, bar, env_factory=None):
     env = make_eval_env(
         env_id,
         [seed + e for _, e in group],
@@ -290,6 +307,7 @@ def _run_group(policy, env_id, group, processes, seed, target_return, max_steps,
         target_return=target_return,
         seed=seed,
         max_steps=max_steps,
+        env_factory=env_factory,
     )
     try:
         n = len(group)

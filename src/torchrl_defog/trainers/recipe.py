@@ -32,10 +32,26 @@ from .trainer import OfflineTrainer, make_optimizer, warmup_schedule
 __all__ = ["train_run", "load_agent", "build_policy", "build_loss", "Agent"]
 
 
-def _model_kwargs(cfg: RunConfig, stats) -> dict:
+def _is_atari(cfg: RunConfig) -> bool:
+    from ..envs.atari import is_atari
+
+    return is_atari(cfg.env)
+
+
+def drop_schedule(cfg: RunConfig):
+    """The main-stage train-time drop rate: ``cfg.drop_rate``, or with ``cfg.drop_rate_start``
+    set, a linear schedule from it to ``drop_rate`` over the main stage's mask draws (the
+    paper's Atari 0 -> 0.8)."""
+    from ..drop import LinearDropRate
+
+    if cfg.drop_rate_start is None:
+        return cfg.drop_rate
+    return LinearDropRate(cfg.drop_rate_start, cfg.drop_rate, max(cfg.steps // cfg.update_interval, 1))
+
+
+def trunk_kwargs(cfg: RunConfig) -> dict:
+    """The GPT-2 config and drop-span / timestep / return-to-go keywords of ``cfg``'s model."""
     return dict(
-        state_dim=int(stats.obs_dim),
-        action_dim=int(stats.act_dim),
         config=dict(
             n_embd=cfg.hidden, n_layer=cfg.n_layer, n_head=cfg.n_head, n_inner=4 * cfg.hidden,
             activation="relu", n_positions=max(1024, 3 * cfg.context_len),
@@ -45,6 +61,14 @@ def _model_kwargs(cfg: RunConfig, stats) -> dict:
         max_timestep=cfg.max_timestep if cfg.timestep_embedding else None,
         rtg_scale=cfg.rtg_scale,
     )
+
+
+def _model_kwargs(cfg: RunConfig, stats) -> dict:
+    if _is_atari(cfg):
+        from . import atari_recipe
+
+        return atari_recipe.model_kwargs(cfg, stats)
+    return dict(state_dim=int(stats.obs_dim), action_dim=int(stats.act_dim), **trunk_kwargs(cfg))
 
 
 def build_policy(cfg: RunConfig, stats, model_kwargs: Optional[dict] = None):
@@ -57,6 +81,10 @@ def build_policy(cfg: RunConfig, stats, model_kwargs: Optional[dict] = None):
 
         actor = build_td3bc_actor(cfg, stats, model_kwargs)
         return actor.module, actor
+    if _is_atari(cfg):
+        from . import atari_recipe
+
+        return atari_recipe.build_policy(cfg, stats, model_kwargs)
     from ..modules import DeFogActor, OnlineDeFogActor, make_defog_policy
 
     kw = dict(model_kwargs or _model_kwargs(cfg, stats))
@@ -80,6 +108,10 @@ def build_loss(cfg: RunConfig, policy, action_dim: int):
     """TorchRL's ``OnlineDTLoss`` (Gaussian head, the paper) or ``DTLoss`` (deterministic)."""
     from torchrl.objectives import DTLoss, OnlineDTLoss
 
+    if _is_atari(cfg):
+        from . import atari_recipe
+
+        return atari_recipe.build_loss(cfg, policy)
     if cfg.head == "gaussian":
         # TorchRL's sota odt.py values: alpha 0.1, target entropy -action_dim
         return OnlineDTLoss(policy, alpha_init=0.1, target_entropy=-float(action_dim))
@@ -111,6 +143,10 @@ def _load_data(cfg: RunConfig):
     from ..data import DatasetStats, load_dataset
     from ..data.minari import dataset_info
 
+    if _is_atari(cfg):
+        from . import atari_recipe
+
+        return atari_recipe.load_data(cfg)
     data = load_dataset(cfg.dataset_id, root=cfg.dataset_root)
     info = dataset_info(cfg.dataset_id, root=cfg.dataset_root)
     stats = DatasetStats.from_dataset(data)
@@ -187,7 +223,7 @@ def train_run(
     loss = build_loss(cfg, policy, int(stats.act_dim))
     torch.manual_seed(cfg.seed + 7919 * dist.rank)  # dropout stream of this rank
 
-    drop_rate = cfg.drop_rate if cfg.method == "defog" else 0.0
+    drop_rate = drop_schedule(cfg) if cfg.method == "defog" else 0.0
     rb = make_defog_buffer(
         data,
         context_len=cfg.context_len,
