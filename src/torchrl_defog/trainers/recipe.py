@@ -149,7 +149,7 @@ def _load_data(cfg: RunConfig):
         return atari_recipe.load_data(cfg)
     data = load_dataset(cfg.dataset_id, root=cfg.dataset_root)
     info = dataset_info(cfg.dataset_id, root=cfg.dataset_root)
-    stats = DatasetStats.from_dataset(data)
+    stats = DatasetStats.from_dataset(data, info=info)  # action bounds from the action space
     return data, stats, info
 
 
