@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 import torch
+from tensordict.nn import set_interaction_type
 
 
 def main(argv=None):
@@ -31,6 +32,9 @@ def main(argv=None):
     p.add_argument("--rates", default="0,0.2,0.4,0.6,0.8,0.9")
     p.add_argument("--quick", action="store_true", help="tiny run: smoke test only")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--agents", default=None,
+                   help="evaluate these checkpoints instead of training: defog=PATH,dt=PATH")
+    p.add_argument("--argmax", action="store_true", help="argmax actions (default: sampled)")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
 
@@ -52,20 +56,25 @@ def main(argv=None):
         over.update(steps=args.steps, finetune_steps=args.steps // 4)
     rates = [float(x) for x in args.rates.split(",")]
     rows, timings = [], {}
+    given = dict(kv.split("=", 1) for kv in args.agents.split(",")) if args.agents else {}
     for method in ("defog", "dt"):
         cfg = get_preset("breakout-expert-small", method=method, **over)
-        run_dir = Path(args.work) / f"{method}-s{args.seed}-{int(time.time())}"
+        if method in given:
+            final = Path(given[method])
+        else:
+            run_dir = Path(args.work) / f"{method}-s{args.seed}-{int(time.time())}"
+            t0 = time.perf_counter()
+            final = train_run(cfg, run_dir, progress=False)["final"]
+            timings[f"{method}_train_s"] = time.perf_counter() - t0
+        agent = load_agent(final, name=method.upper() if method == "dt" else "DeFog")
         t0 = time.perf_counter()
-        paths = train_run(cfg, run_dir, progress=False)
-        timings[f"{method}_train_s"] = time.perf_counter() - t0
-        agent = load_agent(paths["final"], name=method.upper() if method == "dt" else "DeFog")
-        t0 = time.perf_counter()
-        sweep = evaluate_drop_rates(
-            agent.inference, "breakout", drop_rates=rates,
-            episodes=1 if args.quick else args.eval_episodes, seed=args.seed + 10_000,
-            target_return=cfg.target_return, max_steps=cfg.eval_max_steps, agent=agent.name,
-            progress=False,
-        )
+        with set_interaction_type("mode" if args.argmax else "random"):
+            sweep = evaluate_drop_rates(
+                agent.inference, "breakout", drop_rates=rates,
+                episodes=1 if args.quick else args.eval_episodes, seed=args.seed + 10_000,
+                target_return=cfg.target_return, max_steps=cfg.eval_max_steps, agent=agent.name,
+                progress=False,
+            )
         timings[f"{method}_eval_s"] = time.perf_counter() - t0
         rows += sweep.summary()
         for r in sweep.summary():
@@ -75,7 +84,8 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     cfg_d = get_preset("breakout-expert-small", **over).to_dict()
     (out / "breakout_curve.json").write_text(json.dumps(
-        {"config": cfg_d, "timings_s": timings, "summary": rows, "quick": args.quick}, indent=2))
+        {"config": cfg_d, "timings_s": timings, "summary": rows, "quick": args.quick,
+         "actions": "argmax" if args.argmax else "sampled", "checkpoints": given}, indent=2))
     plot_drop_curves(rows, out / "breakout_curve.png", title="Breakout (CPU-sized run)")
     print(json.dumps(timings))
 

@@ -7,8 +7,8 @@ Same straight line as MuJoCo, with pixel parts:
   AND the return-to-go at ``index - drop_span``, so train-time dropping replaces the frames too
   (the authors' Atari code replaced only the return-to-go);
 - model: :class:`~torchrl_defog.modules.atari.DiscreteDeFogActor` (Nature-DQN CNN, categorical
-  head without ``tanh``), argmax actions at evaluation (``--set eval_sample=...`` is not needed:
-  :func:`build_policy` takes ``sample``);
+  head without ``tanh``), actions sampled from the softmax at evaluation, or the argmax
+  (:func:`build_policy`'s ``sample``);
 - loss: :class:`~torchrl_defog.objectives.DiscreteDTLoss` (cross-entropy);
 - drop rate: the paper's linear 0 -> 0.8 schedule comes from ``RunConfig.drop_rate_start``
   (see :func:`~torchrl_defog.trainers.recipe.drop_schedule`);
@@ -45,10 +45,14 @@ def model_kwargs(cfg, stats, frame_shape=(4, 84, 84)) -> dict:
     return dict(frame_shape=tuple(frame_shape), n_actions=int(stats.act_dim), **trunk_kwargs(cfg))
 
 
-def build_policy(cfg, stats, kwargs=None, *, sample: bool = False):
+def build_policy(cfg, stats, kwargs=None, *, sample: bool = True):
     """(net, policy): a :class:`DiscreteDeFogActor` and its one-hot categorical policy.
 
-    ``method="dt"`` reads no drop span (vanilla DT input). ``sample`` picks sampling over argmax.
+    ``method="dt"`` reads no drop span (vanilla DT input). ``sample=True`` (default, as the
+    Decision Transformer's Atari evaluation) samples actions from the softmax; ``False`` takes
+    the argmax. Wrap a call in ``tensordict.nn.set_interaction_type("mode")`` for argmax
+    actions from a loaded agent. (A small CPU-trained model under argmax rarely presses FIRE,
+    which Breakout needs to serve the ball, and stalls.)
     """
     from ..modules.atari import DiscreteDeFogActor, make_discrete_defog_policy
 
