@@ -10,8 +10,9 @@ from torchrl_defog.data.minari import load_dataset
 
 
 def _tiny_cfg(**kw):
-    return ARSConfig("hopper", n_directions=2, top_directions=1, max_iterations=4,
-                     eval_every=2, eval_episodes=1, **kw)
+    kw = dict(n_directions=2, top_directions=1, max_iterations=4, eval_every=2,
+              eval_episodes=1) | kw
+    return ARSConfig("hopper", **kw)
 
 
 def test_linear_policy_formula():
@@ -66,3 +67,18 @@ def test_interrupt_keeps_complete_iterations():
     full = train_ars(_tiny_cfg(), log=lambda *_: None)["history"]
     np.testing.assert_array_equal(h["M"], full["M"][:3])
     assert "interrupted" in calls[-1]
+
+
+def test_reselect_medium_keeps_the_file_consistent(tmp_path):
+    from torchrl_defog.datasets.ars import reselect_medium
+
+    rec = train_ars(_tiny_cfg(max_iterations=6), log=lambda *_: None)
+    sel = {"expert_iteration": 6, "expert_return": 1.0, "medium_iteration": 4,
+           "medium_return": 0.5}
+    path = save_policies(rec, sel, tmp_path / "hopper.npz", command="test")
+    meta = reselect_medium(path, episodes=1, grid=4, log=lambda *_: None)
+    loaded = load_policy_record("hopper", path)
+    it = meta["medium_iteration"]
+    assert it <= 4 and loaded.replay_M.shape[0] == it
+    np.testing.assert_allclose(loaded.medium.M, rec["history"]["M"][it], rtol=1e-6)
+    assert loaded.meta["selection_action_noise"] == 0.1

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .registry import ENVS, env_entry, normalized_score
+from .registry import ACTION_NOISE, ENVS, env_entry, normalized_score
 from .rollout import episode_seed, make_env, run_episodes
 
 __all__ = ["ARSConfig", "ARS_PRESETS", "LinearPolicy", "train_ars", "main"]
@@ -53,8 +53,8 @@ class ARSConfig:
 # The paper's V2-t hyper-parameters; max_iterations are those of the shipped policies' runs.
 ARS_PRESETS: dict[str, ARSConfig] = {
     "hopper": ARSConfig("hopper", 8, 4, 0.01, 0.025, 1.0, max_iterations=180),
-    "halfcheetah": ARSConfig("halfcheetah", 32, 4, 0.02, 0.03, 0.0, max_iterations=80),
-    "walker2d": ARSConfig("walker2d", 40, 30, 0.025, 0.01, 1.0, max_iterations=200),
+    "halfcheetah": ARSConfig("halfcheetah", 32, 4, 0.02, 0.03, 0.0, max_iterations=140),
+    "walker2d": ARSConfig("walker2d", 16, 8, 0.02, 0.03, 1.0, max_iterations=334),
 }
 
 
@@ -94,12 +94,17 @@ class _RunningMoments:
         return np.where(std < 1e-8, 1.0, std)  # constant features are left unscaled
 
 
-def evaluate(env_id, policy: LinearPolicy, seeds, n_envs=8, envs=None) -> np.ndarray:
-    """Undiscounted returns of the deterministic ``policy`` for one episode per seed."""
-    stats = run_episodes(
-        env_id, lambda o, j, t: policy(o), seeds, n_envs=n_envs, envs=envs
-    )
-    return stats.returns
+def evaluate(env_id, policy: LinearPolicy, seeds, n_envs=8, envs=None, action_noise=0.0):
+    """Undiscounted returns of ``policy`` (plus Gaussian action noise) for one episode per seed."""
+    rngs = [np.random.default_rng([int(s), 7]) for s in seeds]
+
+    def act(o, j, t):
+        a = policy(o)
+        if action_noise:
+            a = a + action_noise * np.stack([rngs[i].standard_normal(a.shape[-1]) for i in j])
+        return a
+
+    return run_episodes(env_id, act, seeds, n_envs=n_envs, envs=envs).returns
 
 
 def train_ars(cfg: ARSConfig, log=print) -> dict:
@@ -279,6 +284,59 @@ def save_policies(record: dict, sel: dict, path: Path, command: str) -> Path:
     return path
 
 
+def reselect_medium(
+    path: Path, *, medium_ratio=(1 / 3, 1 / 2), episodes: int = 10,
+    action_noise: float = ACTION_NOISE, grid: int = 24, log=print,
+) -> dict:
+    """Re-pick the medium policy of a policy file with the datasets' action noise.
+
+    The expert and candidate checkpoints (about ``grid`` of the stored pre-medium iterations,
+    earliest first) are scored with Gaussian action noise ``action_noise``, as the expert and
+    medium datasets are generated; the earliest candidate scoring within ``medium_ratio`` of the
+    noisy expert return becomes medium (the closest to the middle of the range otherwise) and
+    the replay checkpoints are cut to the iterations before it. The file is rewritten in place.
+    """
+    with np.load(path) as z:
+        data = {k: z[k] for k in z.files}
+    meta = json.loads(str(data["meta"]))
+    env_id = env_entry(meta["config"]["env"]).env_id
+    envs = [make_env(env_id) for _ in range(episodes)]
+    seeds = [episode_seed(meta["config"]["seed"], 3 * 10**6, e) for e in range(episodes)]
+
+    def score(prefix, i=None):
+        get = (lambda k: data[f"{prefix}_{k}"]) if i is None else (lambda k: data[f"{prefix}_{k}"][i])
+        pol = LinearPolicy(*(get(k).astype(np.float64) for k in ("M", "mean", "std")))
+        return float(evaluate(env_id, pol, seeds, envs=envs, action_noise=action_noise).mean())
+
+    expert_ret = score("expert")
+    lo, hi = medium_ratio[0] * expert_ret, medium_ratio[1] * expert_ret
+    mid = 0.5 * (lo + hi)
+    n = len(data["replay_M"])
+    cands = [("medium", None, n)] + [("replay", i, i) for i in range(0, n, max(1, n // grid))]
+    best = None
+    for prefix, i, it in sorted(cands, key=lambda c: c[2]):
+        ret = score(prefix, i)
+        log(f"  iteration {it}: return {ret:.1f} ({ret / expert_ret:.2f} of expert)")
+        if lo <= ret <= hi:
+            best = (prefix, i, it, ret)
+            break
+        if best is None or abs(ret - mid) < abs(best[3] - mid):
+            best = (prefix, i, it, ret)
+    prefix, i, it, ret = best
+    if prefix == "replay":
+        for k in ("M", "mean", "std"):
+            data[f"medium_{k}"] = data[f"replay_{k}"][i]
+        for k in ("M", "mean", "std", "length", "train_return"):
+            data[f"replay_{k}"] = data[f"replay_{k}"][:i]
+        meta["medium_iteration"] = int(it)
+    meta.update(medium_return=ret, expert_return=expert_ret, selection_action_noise=action_noise)
+    data["meta"] = np.array(json.dumps(meta))
+    np.savez_compressed(path, **data)
+    log(f"medium (with action noise {action_noise}): iteration {meta['medium_iteration']}, "
+        f"return {ret:.1f} ({ret / expert_ret:.2f} of expert {expert_ret:.1f})")
+    return meta
+
+
 def _interrupt(signum, frame):
     raise KeyboardInterrupt
 
@@ -298,7 +356,13 @@ def main(argv=None) -> None:
                        help="default: the env's preset")
     p.add_argument("--max-seconds", type=float, default=None, help="optional wall-clock cap")
     p.add_argument("--out", type=Path, default=None, help="default: the package's policies/")
+    p.add_argument("--reselect-only", action="store_true",
+                   help="no training: only re-pick the medium policy of an existing file")
     a = p.parse_args(argv)
+    out = a.out or Path(__file__).parent / "policies" / f"{a.env}.npz"
+    if a.reselect_only:
+        reselect_medium(out)
+        return
     cfg = ARSConfig(**{**asdict(ARS_PRESETS[a.env]), "seed": a.seed})
     for flag in ("n_directions", "top_directions", "max_iterations", "step_size", "noise"):
         if getattr(a, flag) is not None:
@@ -307,9 +371,9 @@ def main(argv=None) -> None:
     signal.signal(signal.SIGTERM, _interrupt)
     record = train_ars(cfg)
     sel = select_policies(record)
-    out = a.out or Path(__file__).parent / "policies" / f"{a.env}.npz"
     cmd = "python -m torchrl_defog.datasets.ars " + " ".join(argv or sys.argv[1:])
     save_policies(record, sel, out, cmd)
+    reselect_medium(out)
     print(f"wrote {out}")
 
 

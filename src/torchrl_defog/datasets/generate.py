@@ -27,7 +27,7 @@ import numpy as np
 
 from ..data.minari import datasets_root, minari_root_env
 from .policies import PolicyRecord, load_policy_record
-from .registry import LEVELS, check_level, env_entry, normalized_score
+from .registry import ACTION_NOISE, LEVELS, check_level, env_entry, normalized_score
 from .rollout import Episode, episode_seed, make_env, run_episodes
 
 __all__ = [
@@ -43,7 +43,6 @@ __all__ = [
     "write_minari_dataset",
 ]
 
-ACTION_NOISE = 0.1  # std of the Gaussian action noise of the expert and medium levels
 DEFAULT_STEPS = {"expert": 200_000, "medium": 200_000, "random": 200_000}
 # medium-replay defaults to the trainer's own history, subsampled if it holds more steps than this
 MEDIUM_REPLAY_MAX_STEPS = 300_000

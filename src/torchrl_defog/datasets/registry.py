@@ -27,6 +27,9 @@ ENVS: dict[str, EnvEntry] = {
 
 LEVELS = ("expert", "medium", "medium-replay", "random")
 
+# std of the Gaussian action noise of the expert and medium levels (also used to pick medium)
+ACTION_NOISE = 0.1
+
 
 # Atari games (random / human reference scores); datasets made by datasets/atari.py
 ATARI_ENVS: dict[str, EnvEntry] = {
