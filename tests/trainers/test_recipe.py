@@ -93,3 +93,12 @@ def test_ddp_two_processes_gloo(tiny_dataset_root, tmp_path):
     final = load_checkpoint(tmp_path / "ddp" / "final.pt")
     assert final["step"] == 10
     assert final["distributed"] == {"world_size": 2, "params_in_sync": True, "masks_differ": True}
+
+
+def test_deterministic_head_with_dtloss(tiny_dataset_root, tmp_path):
+    # DTLoss returns "loss" (not "loss_*"): the trainer must sum it
+    out = train_run(_cfg(tiny_dataset_root, head="deterministic", steps=6, finetune_steps=4),
+                    tmp_path / "det", progress=False)
+    assert load_checkpoint(out["final"])["step"] == 10
+    agent = load_agent(out["final"])
+    assert type(agent.policy.module[0].module).__name__ == "DeFogActor"

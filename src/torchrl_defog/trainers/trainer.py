@@ -30,10 +30,11 @@ STAGES = ("pre_step", "batch_process", "post_loss", "post_optim", "post_step", "
 
 
 def sum_losses(loss_td: TensorDictBase) -> torch.Tensor:
-    """Sum of every ``loss_*`` entry of a TorchRL loss output."""
-    keys = [k for k in loss_td.keys() if isinstance(k, str) and k.startswith("loss_")]
+    """Sum of every ``loss`` / ``loss_*`` entry of a TorchRL loss output (``DTLoss`` returns
+    ``"loss"``, ``OnlineDTLoss`` ``"loss_log_likelihood"``, ``"loss_entropy"``, ...)."""
+    keys = [k for k in loss_td.keys() if isinstance(k, str) and (k == "loss" or k.startswith("loss_"))]
     if not keys:
-        raise KeyError(f"loss output has no 'loss_*' entry; keys: {list(loss_td.keys())}")
+        raise KeyError(f"loss output has no 'loss' / 'loss_*' entry; keys: {list(loss_td.keys())}")
     return sum(loss_td.get(k) for k in keys)
 
 
@@ -177,7 +178,7 @@ class OfflineTrainer:
         self.optimizer.step()
         if self.scheduler is not None:
             self.scheduler.step()
-        logs["loss"] = float(loss.detach())
+        logs["loss"] = float(loss.detach())  # the total (overrides a "loss" entry: the same value then)
         logs["lr"] = self.optimizer.param_groups[0]["lr"]
         self.step += 1
         self._fire("post_optim", self)
