@@ -81,3 +81,19 @@ def test_quickstart_tiny(tmp_path, capsys):
     assert main(["quickstart", "--out", str(tmp_path / "qs"), "--preset", "tiny", "--drop-rates", "0,0.9",
                  "--max-steps", "15", "--episodes", "2", "--no-progress"]) == 0
     assert "reusing trained defog" in capsys.readouterr().out
+
+
+def test_atari_through_the_cli(tmp_path, capsys):
+    data = tmp_path / "data"
+    assert main(["collect", "--env", "breakout", "--level", "expert", "--tiny", "--out", str(data),
+                 "--no-progress"]) == 0
+    assert main(["train", "--preset", "breakout-expert-small", "--dataset-root", str(data), "--out",
+                 str(tmp_path / "run"), "--steps", "3", "--finetune-steps", "2", "--batch-size", "2",
+                 "--no-progress", "--logger", "none"]) == 0
+    assert main(["eval", str(tmp_path / "run" / "final.pt"), "--drop-rates", "0,0.8", "--episodes", "1",
+                 "--max-steps", "10", "--out", str(tmp_path / "eval"), "--no-progress"]) == 0
+    assert (tmp_path / "eval" / "drop_curve.png").exists()
+    # a pixel checkpoint cannot act in a MuJoCo env
+    assert main(["eval", str(tmp_path / "run" / "final.pt"), "--env", "hopper", "--out",
+                 str(tmp_path / "e2"), "--no-progress"]) == 2
+    assert "cannot act" in capsys.readouterr().err

@@ -53,12 +53,24 @@ def markov_with_rate(rate: float, p_dd: float):
 def check_agent_env(agent, env: str) -> None:
     """A checkpoint can only act in an env with its observation / action sizes."""
     import gymnasium as gym
+    import torch
 
     from ..datasets.registry import env_entry
 
+    from ..envs.atari import is_atari
+
     spec = env_entry(env)
+    if is_atari(env) or is_atari(agent.cfg.env):
+        if is_atari(env) != is_atari(agent.cfg.env):
+            raise ValueError(
+                f"checkpoint {str(agent.path)!r} was trained on {agent.cfg.env!r} and cannot act in {spec.env_id!r}"
+            )
+        import ale_py
+
+        gym.register_envs(ale_py)
     probe = gym.make(spec.env_id)
-    obs_dim, act_dim = probe.observation_space.shape[0], probe.action_space.shape[0]
+    obs_dim = int(torch.tensor(probe.observation_space.shape).prod()) if not is_atari(env) else int(agent.stats.obs_dim)
+    act_dim = probe.action_space.n if is_atari(env) else probe.action_space.shape[0]
     probe.close()
     if (obs_dim, act_dim) != (int(agent.stats.obs_dim), int(agent.stats.act_dim)):
         raise ValueError(
