@@ -16,7 +16,14 @@ from .sampler import MASK_KEY, FrameDropSampler
 from .storage import PLACEHOLDERS, FrameDropStorage, FrameDropWindow
 from .trajectories import DONE_KEYS, TrajectoryIndex, add_trajectory_keys
 
-_LAZY = {"load_dataset": ".minari", "DatasetStats": ".stats"}
+_LAZY = {
+    "load_dataset": ".minari",
+    "dataset_info": ".minari",
+    "DatasetInfo": ".minari",
+    "episode_returns": ".minari",
+    "check_not_all_zero": ".minari",
+    "DatasetStats": ".stats",
+}
 
 __all__ = [
     "make_defog_buffer",
