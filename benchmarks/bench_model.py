@@ -189,6 +189,8 @@ def main():
     parser.add_argument("--configs", nargs="+", choices=list(CONFIGS), default=None)
     parser.add_argument("--threads", type=int, default=2,
                         help="torch intra-op threads (1 gives steadier numbers on a shared machine)")
+    parser.add_argument("--repeats", type=int, default=None, help="override the number of repeats")
+    parser.add_argument("--steps", type=int, default=None, help="override the timed steps per repeat")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     warnings.filterwarnings("ignore")
@@ -196,8 +198,8 @@ def main():
     variants = ["dt", "defog", "defog_hf", "defog_mask", "odt", "odefog"]
     for config in configs:
         paper = config == "paper"
-        repeats = 3 if args.quick or paper else 7
-        steps = 1 if paper else (3 if args.quick else 10)
+        repeats = args.repeats or (3 if args.quick or paper else 7)
+        steps = args.steps or (1 if paper else (3 if args.quick else 10))
         bench_training(config, variants if not paper else ["dt", "defog", "odt", "odefog"], repeats, steps)
         bench_inference(config, repeats, 10 if paper else (30 if args.quick else 100))
 
