@@ -47,7 +47,6 @@ software). See the README for measured times.
 """
 from __future__ import annotations
 
-import math
 import os
 import sys
 import time

@@ -15,8 +15,6 @@ Files in ``out_dir``:
 """
 from __future__ import annotations
 
-import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Union
@@ -292,15 +290,8 @@ def train_run(
         CheckpointHook(ckpt_path, cfg.checkpoint_every, extra=payload, enabled=dist.is_main)
     )
 
-    if resume:
-        trainer.load_state_dict(load_checkpoint(ckpt_path)["trainer"])
-    elif dist.is_main:
-        (out_dir / "config.json").write_text(cfg.to_json())
-
-    trainer.train()
-    paths = {"checkpoint": ckpt_path, "config": out_dir / "config.json"}
-    if trainer.interrupted:
-        paths["interrupted"] = True
+    paths = run_trainer(trainer, cfg, out_dir, ckpt_path, resume=resume, write_config=dist.is_main)
+    if paths.get("interrupted"):
         return paths
     extra = {"distributed": _check_ranks(policy, sampler)} if dist.enabled else {}
     if dist.is_main:
@@ -311,6 +302,21 @@ def train_run(
     from .distributed import cleanup_distributed
 
     cleanup_distributed(dist)
+    return paths
+
+
+def run_trainer(trainer, cfg: RunConfig, out_dir: Path, ckpt_path: Path, *, resume: bool,
+                write_config: bool = True) -> dict:
+    """Restore ``trainer`` from ``ckpt_path`` (``resume``) or write ``config.json``, train, and
+    return the run's paths (with ``interrupted=True`` after Ctrl-C)."""
+    if resume:
+        trainer.load_state_dict(load_checkpoint(ckpt_path)["trainer"])
+    elif write_config:
+        (out_dir / "config.json").write_text(cfg.to_json())
+    trainer.train()
+    paths = {"checkpoint": ckpt_path, "config": out_dir / "config.json"}
+    if trainer.interrupted:
+        paths["interrupted"] = True
     return paths
 
 

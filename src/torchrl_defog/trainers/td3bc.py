@@ -287,7 +287,7 @@ def train_td3bc(cfg, out_dir, *, data, stats, info, dist=None, resume: bool = Fa
     from torchrl.objectives import SoftUpdate
 
     from ..data import DatasetStats, make_defog_buffer
-    from .checkpoint import load_checkpoint, save_checkpoint
+    from .checkpoint import save_checkpoint
     from .distributed import DistInfo
     from .hooks import CheckpointHook, EvalHook, LogHook
     from .recipe import _make_logger
@@ -364,14 +364,10 @@ def train_td3bc(cfg, out_dir, *, data, stats, info, dist=None, resume: bool = Fa
         trainer.register_hook(EvalHook(periodic_eval, cfg.eval_every, actor, logger))
     trainer.register_hook(CheckpointHook(ckpt_path, cfg.checkpoint_every, extra=payload))
 
-    if resume:
-        trainer.load_state_dict(load_checkpoint(ckpt_path)["trainer"])
-    else:
-        (out_dir / "config.json").write_text(cfg.to_json())
-    trainer.train()
-    paths = {"checkpoint": ckpt_path, "config": out_dir / "config.json"}
-    if trainer.interrupted:
-        paths["interrupted"] = True
+    from .recipe import run_trainer
+
+    paths = run_trainer(trainer, cfg, out_dir, ckpt_path, resume=resume)
+    if paths.get("interrupted"):
         return paths
     save_checkpoint(out_dir / "final.pt", payload())
     save_checkpoint(out_dir / "main.pt", payload())
