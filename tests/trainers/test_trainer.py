@@ -165,3 +165,42 @@ def test_keyboard_interrupt_saves_checkpoint(tmp_path):
     tr.train()
     assert tr.interrupted
     assert load_checkpoint(ckpt)["trainer"]["step"] == 7
+
+
+def test_drop_mask_refresh_hook_follows_optimiser_steps():
+    from torchrl_defog.data import make_defog_buffer
+    from torchrl_defog.trainers import DropMaskRefreshHook
+
+    n = 200
+    episode = torch.arange(n) // 50
+    data = TensorDict({
+        "observation": torch.arange(n, dtype=torch.float32)[:, None].repeat(1, 4),
+        "action": torch.zeros(n, 1),
+        "episode": episode,
+        ("next", "reward"): torch.ones(n, 1),
+        ("next", "done"): (torch.arange(n) % 50 == 49)[:, None],
+        ("next", "terminated"): (torch.arange(n) % 50 == 49)[:, None],
+        ("next", "truncated"): torch.zeros(n, 1, dtype=torch.bool),
+    }, [n])
+    rb = make_defog_buffer(data, context_len=4, batch_size=8, drop_rate=0.5, update_interval=None, seed=0)
+
+    class Loss(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.w = torch.nn.Parameter(torch.ones(4))
+
+        def forward(self, td):
+            return TensorDict({"loss_l2": (self.w * td["observation"]).pow(2).mean() * 1e-6}, [])
+
+    loss = Loss()
+    tr = OfflineTrainer(loss, rb, make_optimizer(loss, lr=1e-3, weight_decay=0.0), total_steps=7, progress=False)
+    tr.register_hook(DropMaskRefreshHook(rb.sampler, every=3))
+    draws = []
+    tr.register_op("pre_step", lambda t: draws.append(rb.sampler.num_draws))
+    tr.train()
+    # first draw on the first sample; re-draws requested after steps 3 and 6
+    assert draws == [0, 1, 1, 1, 2, 2, 2]
+    rb.sample()
+    assert rb.sampler.num_draws == 3
+    with pytest.raises(ValueError, match="every"):
+        DropMaskRefreshHook(rb.sampler, every=0)
