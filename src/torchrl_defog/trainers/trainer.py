@@ -107,7 +107,7 @@ class OfflineTrainer:
         >>> seen = []
         >>> trainer.register_op("post_step", lambda tr, logs: seen.append(tr.step))
         >>> trainer.train()
-        >>> seen[-1], float(loss.w) < 1.0
+        >>> seen[-1], bool(loss.w.detach() < 1.0)
         (20, True)
     """
 
