@@ -12,7 +12,7 @@
 The library's ``defog train`` / ``defog eval`` do the same with checkpoints, resume, logging and
 DDP; this script keeps only the algorithm.
 
-Run: ``python examples/defog_mujoco.py`` (about 3 minutes on 2 CPU cores), or
+Run: ``python examples/defog_mujoco.py`` (under 2 minutes on 2 CPU cores), or
 ``python examples/defog_mujoco.py --steps 50 --finetune-steps 10 --eval-episodes 1`` to try it.
 """
 from __future__ import annotations
