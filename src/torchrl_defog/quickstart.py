@@ -36,7 +36,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from .configs import get_preset
     from .datasets import collect_dataset, dataset_id_for
-    from .eval.eval_cmd import evaluate_checkpoints, format_table, parse_rates
+    from .eval.eval_cmd import evaluate_checkpoints, format_matrix, parse_rates
     from .trainers.recipe import train_run
 
     t0 = time.perf_counter()
@@ -94,8 +94,8 @@ def run(args: argparse.Namespace) -> int:
         specs, drop_rates=rates, episodes=base.eval_episodes, max_steps=args.max_steps,
         seed=args.seed, target_return=None, out=out / "eval", progress=progress,
     )
-    for s in sweeps:
-        print(format_table(s.summary()))
+    print("return (normalised score) per test drop rate:")
+    print(format_matrix(sweeps))
     print(f"plot: {png}\ntotal {time.perf_counter() - t0:.0f} s")
     return 0
 

@@ -120,10 +120,25 @@ def run(args: argparse.Namespace) -> int:
     except (ValueError, FileNotFoundError) as err:
         print(f"defog eval: error: {err}", file=sys.stderr)
         return 2
-    for s in sweeps:
-        print(format_table(s.summary()))
+    print(format_matrix(sweeps) if len(sweeps) > 1 else format_table(sweeps[0].summary()))
     print(f"plot: {png}")
     return 0
+
+
+def format_matrix(sweeps) -> str:
+    """Return (normalised score) per drop condition, one column per agent."""
+    names = [s.agent for s in sweeps]
+    summaries = [{r["condition"]: r for r in s.summary()} for s in sweeps]
+    conds = list(summaries[0])
+    w = max(len(n) for n in names) + 2
+    lines = [f"{'drop':>6}" + "".join(f"{n:>{max(w, 16)}}" for n in names)]
+    for c in conds:
+        cells = []
+        for summ in summaries:
+            r = summ.get(c)
+            cells.append("-" if r is None else f"{r['return_mean']:.0f} ({r['normalized_mean']:.1f})")
+        lines.append(f"{c:>6}" + "".join(f"{x:>{max(w, 16)}}" for x in cells))
+    return "\n".join(lines)
 
 
 def format_table(rows) -> str:
