@@ -266,6 +266,10 @@ def drop_spans(dropped: torch.Tensor, traj_start: Optional[torch.Tensor] = None)
 
 # -- counter-based uniforms ----------------------------------------------------------------
 _MASK64 = (1 << 64) - 1
+# splitmix64 constants (unsigned); the tensor path uses their int64 two's-complement form
+SPLITMIX_GOLDEN = 0x9E3779B97F4A7C15
+SPLITMIX_M1 = 0xBF58476D1CE4E5B9
+SPLITMIX_M2 = 0x94D049BB133111EB
 
 
 def _to_signed(x: int) -> int:
@@ -273,9 +277,18 @@ def _to_signed(x: int) -> int:
     return x - (1 << 64) if x >= (1 << 63) else x
 
 
-_GOLDEN = _to_signed(0x9E3779B97F4A7C15)
-_M1 = _to_signed(0xBF58476D1CE4E5B9)
-_M2 = _to_signed(0x94D049BB133111EB)
+_GOLDEN = _to_signed(SPLITMIX_GOLDEN)
+_M1 = _to_signed(SPLITMIX_M1)
+_M2 = _to_signed(SPLITMIX_M2)
+
+
+def splitmix64_int(x: int) -> int:
+    """splitmix64 on a Python int (unsigned 64-bit): the same values as the tensor path of
+    :func:`counter_uniform`, for per-step draws of a few sub-envs without tensor overhead."""
+    z = (x + SPLITMIX_GOLDEN) & _MASK64
+    z = ((z ^ (z >> 30)) * SPLITMIX_M1) & _MASK64
+    z = ((z ^ (z >> 27)) * SPLITMIX_M2) & _MASK64
+    return z ^ (z >> 31)
 
 
 def _lsr(x: torch.Tensor, k: int) -> torch.Tensor:

@@ -12,26 +12,16 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase, Transform, TransformedEnv
 from torchrl.envs.transforms import Compose
 
-from ..drop import DropProcess, as_drop_process, check_rate, counter_uniform
+from ..drop import DropProcess, as_drop_process, check_rate, counter_uniform, splitmix64_int
 
 __all__ = ["FrameDropTransform"]
 
 _MASK64 = (1 << 64) - 1
-_GOLDEN = 0x9E3779B97F4A7C15
-_M1 = 0xBF58476D1CE4E5B9
-_M2 = 0x94D049BB133111EB
 # batches up to this size draw in plain Python (identical values, far less per-step overhead)
 _PY_DRAW_MAX = 8
 # per-episode draw counters start at episode_index << 32 (default streams)
 _EPISODE_SHIFT = 32
 _INV_2_24 = 1.0 / (1 << 24)
-
-
-def _splitmix64_int(x: int) -> int:
-    z = (x + _GOLDEN) & _MASK64
-    z = ((z ^ (z >> 30)) * _M1) & _MASK64
-    z = ((z ^ (z >> 27)) * _M2) & _MASK64
-    return z ^ (z >> 31)
 
 
 def _to_float32(p: float) -> float:
@@ -281,13 +271,13 @@ class FrameDropTransform(Transform):
             p_dd = self._p_dd * n if len(self._p_dd) == 1 else list(self._p_dd)
             streams = list(range(n)) if self._stream_ids is None else list(self._stream_ids)
             tshape = (*shape, 1)
-            seed_hash = _splitmix64_int(self.seed & _MASK64)
+            seed_hash = splitmix64_int(self.seed & _MASK64)
             tables = {
                 "n": n,
                 "python": n <= _PY_DRAW_MAX and device.type == "cpu",
                 "p_kd": p_kd,
                 "p_dd": p_dd,
-                "stream_hash": [_splitmix64_int(seed_hash ^ (s & _MASK64)) for s in streams],
+                "stream_hash": [splitmix64_int(seed_hash ^ (s & _MASK64)) for s in streams],
                 "t_p_kd": torch.tensor(p_kd, dtype=torch.float32, device=device).view(tshape),
                 "t_p_dd": torch.tensor(p_dd, dtype=torch.float32, device=device).view(tshape),
                 "t_streams": torch.tensor(streams, dtype=torch.int64, device=device).view(tshape),
@@ -514,7 +504,7 @@ class FrameDropTransform(Transform):
         shape, device = prev.shape, prev.device
         if tables["n"] == 1:
             c = counter.item()
-            drop = (_splitmix64_int(tables["stream_hash"][0] ^ (c & _MASK64)) >> 40) * _INV_2_24 < (
+            drop = (splitmix64_int(tables["stream_hash"][0] ^ (c & _MASK64)) >> 40) * _INV_2_24 < (
                 tables["p_dd"][0] if prev.item() else tables["p_kd"][0]
             )
             k = span.item() + 1 if drop else 0
@@ -531,7 +521,7 @@ class FrameDropTransform(Transform):
             tables["stream_hash"], counter.flatten().tolist(), prev.flatten().tolist(), span.flatten().tolist(),
             tables["p_kd"], tables["p_dd"],
         ):
-            drop = (_splitmix64_int(h ^ (c & _MASK64)) >> 40) * _INV_2_24 < (pdd if d else pkd)
+            drop = (splitmix64_int(h ^ (c & _MASK64)) >> 40) * _INV_2_24 < (pdd if d else pkd)
             dropped.append(drop)
             spans.append((k + 1 if max_span is None or k < max_span else max_span) if drop else 0)
         return (
