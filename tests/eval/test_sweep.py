@@ -74,11 +74,15 @@ def test_deterministic_and_seed_dependent():
 
 def test_markov_conditions_and_summary(tmp_path):
     sweep = evaluate_drop_rates(
-        obs_policy, "hopper", drop_rates=[BernoulliDrop(0.0), MarkovDrop(0.2, 0.8)], episodes=2,
-        max_steps=40, progress=False, agent="probe",
+        obs_policy, "hopper", drop_rates=[BernoulliDrop(0.0), MarkovDrop(0.2, 0.8), MarkovDrop(0.5, 0.9)],
+        episodes=2, max_steps=40, progress=False, agent="probe",
     )
     rows = sweep.summary()
-    assert [r["episodes"] for r in rows] == [2, 2]
+    assert [r["episodes"] for r in rows] == [2, 2, 2]
+    # mixed kinds of process run in one batched env, still batch-independent
+    alone = evaluate_drop_rates(obs_policy, "hopper", drop_rates=[MarkovDrop(0.5, 0.9)], episodes=2,
+                                max_steps=40, progress=False)
+    assert [e["return"] for e in sweep.episodes[4:]] == [e["return"] for e in alone.episodes]
     assert rows[1]["drop_rate"] == pytest.approx(MarkovDrop(0.2, 0.8).drop_rate)
     assert rows[0]["normalized_mean"] == pytest.approx(sweep.normalise(rows[0]["return_mean"]))
     sweep.to_csv(tmp_path / "s.csv")

@@ -157,7 +157,6 @@ def make_eval_env(
         # sub-env's own RNG, so nothing depends on the sub-env's position in the batch.
         vec.reset(seed=[int(s) for s in env_seeds])
         base = GymWrapper(vec)
-    drop_rates, procs = _split_processes(processes)
     return TransformedEnv(
         base,
         Compose(
@@ -166,26 +165,12 @@ def make_eval_env(
             InitTracker(),
             TargetReturn(target_return, mode="reduce", out_keys=["return_to_go"]),
             FrameDropTransform(
-                drop_rate=drop_rates,
-                process=procs,
+                process=list(processes),  # one process per sub-env, any mix of kinds
                 in_keys=list(hold_keys),
                 stream_ids=torch.as_tensor(list(stream_ids), dtype=torch.int64),
                 seed=seed,
             ),
         ),
-    )
-
-
-def _split_processes(processes):
-    from ..drop import BernoulliDrop
-
-    if all(isinstance(p, BernoulliDrop) for p in processes):
-        return torch.tensor([p.p for p in processes], dtype=torch.float32), None
-    if len({repr(p) for p in processes}) == 1:
-        return None, processes[0]
-    raise NotImplementedError(
-        "a sweep mixing non-Bernoulli drop processes runs one batched env per process; "
-        "call evaluate_drop_rates once per process"
     )
 
 
@@ -256,7 +241,7 @@ def evaluate_drop_rates(
     if hasattr(policy, "eval"):
         policy.eval()
     chunk = int(chunk_size or len(jobs))
-    groups = _group_jobs(jobs, processes, chunk)
+    groups = [jobs[i:i + chunk] for i in range(0, len(jobs), chunk)]
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -281,21 +266,6 @@ def evaluate_drop_rates(
             "normalized": sweep.normalise(ret),
         })
     return sweep
-
-
-def _group_jobs(jobs, processes, chunk):
-    from ..drop import BernoulliDrop
-
-    # Bernoulli conditions batch together; each other process gets its own batched env.
-    bern = [j for j in jobs if isinstance(processes[j[0]], BernoulliDrop)]
-    groups = [bern[i:i + chunk] for i in range(0, len(bern), chunk)]
-    others = {}
-    for j in jobs:
-        if not isinstance(processes[j[0]], BernoulliDrop):
-            others.setdefault(j[0], []).append(j)
-    for js in others.values():
-        groups += [js[i:i + chunk] for i in range(0, len(js), chunk)]
-    return [g for g in groups if g]
 
 
 def _run_group(policy, env_id, group, processes, seed, target_return, max_steps, bar, env_factory=None):
