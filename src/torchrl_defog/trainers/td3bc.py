@@ -286,7 +286,7 @@ def train_td3bc(cfg, out_dir, *, data, stats, info, dist=None, resume: bool = Fa
     """
     from torchrl.objectives import SoftUpdate
 
-    from ..data import DatasetStats, make_defog_buffer
+    from ..data import make_defog_buffer
     from .checkpoint import save_checkpoint
     from .distributed import DistInfo
     from .hooks import CheckpointHook, EvalHook, LogHook
@@ -307,9 +307,8 @@ def train_td3bc(cfg, out_dir, *, data, stats, info, dist=None, resume: bool = Fa
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     ckpt_path = out_dir / "checkpoint.pt"
-    if info is not None and info.action_low is not None:
-        # the actor's tanh spans the env's action box, not the range the behaviour policy used
-        stats = DatasetStats.from_dataset(data, info=info)
+    # stats come from the recipe's loader with the env's action box (DatasetStats(info=...)):
+    # the actor's tanh spans it, not the range the behaviour policy happened to use
 
     torch.manual_seed(cfg.seed)
     model_kwargs = _model_kwargs(cfg, stats)
