@@ -82,3 +82,79 @@ def test_reselect_medium_keeps_the_file_consistent(tmp_path):
     assert it <= 4 and loaded.replay_M.shape[0] == it
     np.testing.assert_allclose(loaded.medium.M, rec["history"]["M"][it], rtol=1e-6)
     assert loaded.meta["selection_action_noise"] == 0.1
+
+
+def _same_record(a, b):
+    for part in ("history", "evals"):
+        for k, v in a[part].items():
+            if k != "seconds":
+                np.testing.assert_array_equal(v, b[part][k], err_msg=f"{part}/{k}")
+
+
+def test_resume_from_checkpoint_equals_uninterrupted(tmp_path):
+    full = train_ars(_tiny_cfg(max_iterations=6), log=lambda *_: None)
+    ck = tmp_path / "ars.ckpt.npz"
+    first = train_ars(_tiny_cfg(max_iterations=3, checkpoint_every=1), log=lambda *_: None,
+                      checkpoint=ck)
+    assert ck.is_file() and first["history"]["M"].shape[0] == 4
+    lines = []
+    rest = train_ars(_tiny_cfg(max_iterations=6), log=lines.append, checkpoint=ck, resume=True)
+    assert "resumed" in lines[0] and "iteration 3" in lines[0]
+    _same_record(rest, full)
+    assert (np.diff(rest["history"]["seconds"]) >= 0).all()  # the clock continues
+
+
+def test_interrupt_mid_iteration_then_resume_equals_uninterrupted(tmp_path, monkeypatch):
+    import torchrl_defog.datasets.ars as ars
+
+    full = train_ars(_tiny_cfg(), log=lambda *_: None)
+    ck = tmp_path / "ars.ckpt.npz"
+    real = ars.run_episodes
+    calls = {"n": 0}
+
+    def flaky(*args, **kw):
+        calls["n"] += 1
+        if calls["n"] in (3, 5):  # the eval after iteration 2, then iteration 2 itself
+            raise KeyboardInterrupt
+        return real(*args, **kw)
+
+    monkeypatch.setattr(ars, "run_episodes", flaky)
+    part = train_ars(_tiny_cfg(), log=lambda *_: None, checkpoint=ck)  # stops in the eval
+    assert len(part["history"]["timesteps"]) == 2 and len(part["evals"]["iteration"]) == 0
+    # resuming runs the lost evaluation first (call 4), then stops inside iteration 2 (call 5)
+    part = train_ars(_tiny_cfg(), log=lambda *_: None, checkpoint=ck, resume=True)
+    assert len(part["history"]["timesteps"]) == 2 and part["evals"]["iteration"].tolist() == [2]
+    monkeypatch.setattr(ars, "run_episodes", real)
+    rest = train_ars(_tiny_cfg(), log=lambda *_: None, checkpoint=ck, resume=True)
+    _same_record(rest, full)
+
+
+def test_resume_refuses_another_runs_checkpoint(tmp_path):
+    ck = tmp_path / "ars.ckpt.npz"
+    train_ars(_tiny_cfg(max_iterations=2), log=lambda *_: None, checkpoint=ck)
+    with pytest.raises(ValueError, match=r"step_size.*\(0\.01, 0\.5\)"):
+        train_ars(_tiny_cfg(step_size=0.5), log=lambda *_: None, checkpoint=ck, resume=True)
+    # max_iterations may change (that is what resuming is for)
+    train_ars(_tiny_cfg(max_iterations=3), log=lambda *_: None, checkpoint=ck, resume=True)
+
+
+def test_action_noise_training_is_deterministic_and_recorded(tmp_path):
+    plain = train_ars(_tiny_cfg(), log=lambda *_: None)
+    a = train_ars(_tiny_cfg(action_noise=0.3), log=lambda *_: None)
+    b = train_ars(_tiny_cfg(action_noise=0.3), log=lambda *_: None)
+    _same_record(a, b)
+    assert not np.array_equal(a["history"]["M"], plain["history"]["M"])
+    sel = {"expert_iteration": 4, "expert_return": 1.0, "medium_iteration": 2,
+           "medium_return": 0.5}
+    path = save_policies(a, sel, tmp_path / "hopper.npz", command="test")
+    rec = load_policy_record("hopper", path)
+    assert rec.replay_action_noise == 0.3
+    # medium-replay rollouts carry the trainer's action noise: actions are no longer the
+    # (clipped) linear function of the observation
+    r = collect_dataset("hopper", "medium-replay", episodes=2, out=tmp_path, policy_path=path)
+    td = load_dataset(r.path)
+    ep0 = td[td["episode"] == td["episode"][0]]
+    M, mean, std = rec.replay_M[0], rec.replay_mean[0], rec.replay_std[0]
+    from torchrl_defog.datasets.generate import _LEVEL_CODE  # noqa: F401  (level exists)
+    lin = np.clip(((ep0["observation"].double().numpy() - mean) / std) @ M.T, -1, 1)
+    assert np.abs(ep0["action"].double().numpy() - lin).max() > 0.05

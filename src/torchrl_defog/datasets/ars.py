@@ -7,6 +7,13 @@ batched matmul per step), keeps the ``top_directions`` best by ``max(r+, r-)`` a
 ``step_size / (b * sigma_R) * sum_k (r+_k - r-_k) delta_k``. Rewards are shifted by the survival
 bonus on Hopper and Walker2d during training, as in the paper.
 
+Optionally (``action_noise > 0``) every training and evaluation rollout adds Gaussian action noise
+of that std, so that ARS maximises the return of the *noisy* policy the expert and medium datasets
+are rolled out with (a policy on a knife edge, fine without noise, scores far less with it).
+
+Long runs can write a checkpoint (``checkpoint=``, atomic, every ``checkpoint_every`` iterations and
+on Ctrl-C) and resume from it; a resumed run is bit-identical to an uninterrupted one.
+
 Rebuild the shipped policies (``datasets/policies/<env>.npz``) with::
 
     python -m torchrl_defog.datasets.ars --env hopper
@@ -17,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import time
@@ -48,6 +56,12 @@ class ARSConfig:
     eval_episodes: int = 3
     seed: int = 0
     n_envs: int = 16
+    action_noise: float = 0.0  # Gaussian action-noise std in every training / eval rollout
+    checkpoint_every: int = 10
+
+
+# fields that may differ between a checkpoint and the run resuming it
+_RESUMABLE = ("max_iterations", "max_seconds", "target_return", "checkpoint_every")
 
 
 # The paper's V2-t hyper-parameters; max_iterations are those of the shipped policies' runs.
@@ -107,11 +121,22 @@ def evaluate(env_id, policy: LinearPolicy, seeds, n_envs=8, envs=None, action_no
     return run_episodes(env_id, act, seeds, n_envs=n_envs, envs=envs).returns
 
 
-def train_ars(cfg: ARSConfig, log=print) -> dict:
+def train_ars(cfg: ARSConfig, log=print, checkpoint: str | Path | None = None,
+              resume: bool = False) -> dict:
     """Train; returns a record with every iteration's policy and the periodic evaluations.
 
     Ctrl-C (or SIGTERM under ``main``) ends training after the last complete iteration and
     still returns the record.
+
+    Args:
+        cfg: the run's hyper-parameters.
+        log: called with one progress line per evaluation.
+        checkpoint: if given, the full training state (policy, observation moments, RNG state,
+            history) is written there atomically every ``cfg.checkpoint_every`` iterations and
+            when training ends or is interrupted.
+        resume: continue from ``checkpoint`` if it exists. Only ``max_iterations``,
+            ``max_seconds``, ``target_return`` and ``checkpoint_every`` may differ from the
+            checkpointed run; the continuation is identical to an uninterrupted run.
     """
     entry = env_entry(cfg.env)
     env_id = entry.env_id
@@ -121,45 +146,121 @@ def train_ars(cfg: ARSConfig, log=print) -> dict:
     rng = np.random.default_rng(cfg.seed)
     state = {"M": np.zeros((act_dim, obs_dim)), "moments": _RunningMoments(obs_dim),
              "timesteps": 0, "it": 0}
-    hist = {k: [] for k in ("M", "mean", "std", "timesteps", "seconds", "train_return", "length")}
-    evals = {"iteration": [], "return": [], "timesteps": [], "seconds": []}
-    t0 = time.perf_counter()
+    hist = {k: [] for k in _HIST_KEYS}
+    evals = {k: [] for k in _EVAL_KEYS}
+    elapsed = 0.0
+    if resume and checkpoint is not None and Path(checkpoint).is_file():
+        elapsed = _load_checkpoint(Path(checkpoint), cfg, rng, state, hist, evals)
+        log(f"[ars {cfg.env}] resumed from {checkpoint} at iteration {state['it']}")
+    t0 = time.perf_counter() - elapsed
+
+    def save():
+        if checkpoint is not None:
+            _save_checkpoint(Path(checkpoint), cfg, rng, state, hist, evals,
+                             time.perf_counter() - t0)
+
+    def evaluate_due() -> bool:
+        """Run the periodic evaluation of the current iteration if due and not yet done."""
+        it = state["it"]
+        if it == 0 or it % cfg.eval_every or (evals["iteration"] and evals["iteration"][-1] == it):
+            return False
+        moments = state["moments"]
+        pol = LinearPolicy(state["M"].copy(), moments.mean.copy(), moments.std.copy())
+        seeds = [episode_seed(cfg.seed, 10**6 + it, e) for e in range(cfg.eval_episodes)]
+        ret = float(evaluate(env_id, pol, seeds, envs=envs, action_noise=cfg.action_noise).mean())
+        sec = time.perf_counter() - t0
+        for k, v in zip(evals, (it, ret, state["timesteps"], sec)):
+            evals[k].append(v)
+        log(
+            f"[ars {cfg.env}] it {it:4d}  steps {state['timesteps']:8d}  {sec:6.1f}s  "
+            f"eval {ret:8.1f}  (normalised {normalized_score(cfg.env, ret):5.1f})"
+        )
+        return cfg.target_return is not None and ret >= cfg.target_return
+
     try:
-        while state["it"] < cfg.max_iterations and (
+        reached = evaluate_due()  # an evaluation interrupted before the checkpoint
+        while not reached and state["it"] < cfg.max_iterations and (
             cfg.max_seconds is None or time.perf_counter() - t0 < cfg.max_seconds
         ):
             _iteration(cfg, env_id, envs, rng, state, hist, t0)
-            it = state["it"]
-            if it % cfg.eval_every == 0:
-                moments = state["moments"]
-                pol = LinearPolicy(state["M"].copy(), moments.mean.copy(), moments.std.copy())
-                seeds = [episode_seed(cfg.seed, 10**6 + it, e) for e in range(cfg.eval_episodes)]
-                ret = float(evaluate(env_id, pol, seeds, envs=envs).mean())
-                sec = time.perf_counter() - t0
-                for k, v in zip(evals, (it, ret, state["timesteps"], sec)):
-                    evals[k].append(v)
-                log(
-                    f"[ars {cfg.env}] it {it:4d}  steps {state['timesteps']:8d}  {sec:6.1f}s  "
-                    f"eval {ret:8.1f}  (normalised {normalized_score(cfg.env, ret):5.1f})"
-                )
-                if cfg.target_return is not None and ret >= cfg.target_return:
-                    break
+            reached = evaluate_due()
+            if state["it"] % cfg.checkpoint_every == 0:
+                save()
     except KeyboardInterrupt:
         log(f"[ars {cfg.env}] interrupted: keeping {state['it']} complete iterations")
+    save()
     moments = state["moments"]
+    out = {k: list(v) for k, v in hist.items()}
     # the policy after the last update, so that hist[i] is the policy *used* in iteration i
-    hist["M"].append(state["M"].copy())
-    hist["mean"].append(moments.mean.copy())
-    hist["std"].append(moments.std.copy())
+    out["M"].append(state["M"].copy())
+    out["mean"].append(moments.mean.copy())
+    out["std"].append(moments.std.copy())
     return {
         "config": asdict(cfg),
-        "history": {k: np.asarray(v) for k, v in hist.items()},
+        "history": {k: np.asarray(v) for k, v in out.items()},
         "evals": {k: np.asarray(v) for k, v in evals.items()},
     }
 
 
+_HIST_KEYS = ("M", "mean", "std", "timesteps", "seconds", "train_return", "length")
+_EVAL_KEYS = ("iteration", "return", "timesteps", "seconds")
+
+
+def _save_checkpoint(path: Path, cfg, rng, state, hist, evals, elapsed: float) -> None:
+    m = state["moments"]
+    arrays = {f"hist_{k}": np.asarray(v, dtype=np.float64) for k, v in hist.items()}
+    arrays |= {f"evals_{k}": np.asarray(v, dtype=np.float64) for k, v in evals.items()}
+    info = {"config": asdict(cfg), "rng": rng.bit_generator.state, "it": state["it"],
+            "timesteps": state["timesteps"], "moments_n": m.n, "elapsed": elapsed,
+            "obs_dim": int(state["M"].shape[1]), "act_dim": int(state["M"].shape[0])}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        np.savez(f, M=state["M"], moments_sum=m.sum, moments_sumsq=m.sumsq,
+                 info=np.array(json.dumps(info)), **arrays)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _load_checkpoint(path: Path, cfg, rng, state, hist, evals) -> float:
+    with np.load(path) as z:
+        info = json.loads(str(z["info"]))
+        saved = {k: v for k, v in info["config"].items() if k not in _RESUMABLE}
+        want = {k: v for k, v in asdict(cfg).items() if k not in _RESUMABLE}
+        diff = {k: (saved.get(k), v) for k, v in want.items() if saved.get(k) != v}
+        if diff:
+            raise ValueError(
+                f"ARS checkpoint {path} was written by another run; differing settings "
+                f"(checkpoint, requested): {diff}. Only {list(_RESUMABLE)} may change on resume."
+            )
+        rng.bit_generator.state = info["rng"]
+        state["M"] = z["M"].copy()
+        m = state["moments"]
+        m.n, m.sum, m.sumsq = int(info["moments_n"]), z["moments_sum"].copy(), z["moments_sumsq"].copy()
+        state["it"], state["timesteps"] = int(info["it"]), int(info["timesteps"])
+        for k in hist:
+            v = z[f"hist_{k}"]
+            hist[k] = [x.copy() for x in v] if k in ("M", "mean", "std") else v.tolist()
+        for k in evals:
+            evals[k] = z[f"evals_{k}"].tolist()
+        hist["timesteps"] = [int(x) for x in hist["timesteps"]]
+        evals["iteration"] = [int(x) for x in evals["iteration"]]
+        evals["timesteps"] = [int(x) for x in evals["timesteps"]]
+        return float(info["elapsed"])
+
+
 def _iteration(cfg, env_id, envs, rng, state, hist, t0) -> None:
-    """One ARS update; ``state`` and ``hist`` change only once the rollouts are complete."""
+    """One ARS update; ``state``, ``hist`` and ``rng`` change only once the rollouts are complete."""
+    rng_state = rng.bit_generator.state
+    try:
+        _iteration_body(cfg, env_id, envs, rng, state, hist, t0)
+    except BaseException:
+        rng.bit_generator.state = rng_state  # an interrupted iteration leaves no trace
+        raise
+
+
+def _iteration_body(cfg, env_id, envs, rng, state, hist, t0) -> None:
     M, moments = state["M"], state["moments"]
     n, b = cfg.n_directions, cfg.top_directions
     mean, std = moments.mean.copy(), moments.std.copy()
@@ -168,10 +269,15 @@ def _iteration(cfg, env_id, envs, rng, state, hist, t0) -> None:
     signs = np.tile([1.0, -1.0], n)
     mats = M[None] + cfg.noise * signs[:, None, None] * np.repeat(deltas, 2, axis=0)
 
-    def policy(o, j, t):
-        return np.einsum("wao,wo->wa", mats[j], (o - mean) / std)
-
     seeds = [episode_seed(cfg.seed, state["it"], e) for e in range(2 * n)]
+    act_rngs = [np.random.default_rng([s, 7]) for s in seeds] if cfg.action_noise else None
+
+    def policy(o, j, t):
+        a = np.einsum("wao,wo->wa", mats[j], (o - mean) / std)
+        if act_rngs is not None:
+            a = a + cfg.action_noise * np.stack([act_rngs[i].standard_normal(a.shape[-1]) for i in j])
+        return a
+
     st = run_episodes(env_id, policy, seeds, n_envs=2 * n, envs=envs,
                       reward_shift=cfg.reward_shift)
     r = st.returns.reshape(n, 2)
@@ -216,8 +322,11 @@ def select_policies(
     envs = [make_env(env_id) for _ in range(episodes)]
     seeds = [episode_seed(cfg["seed"], 2 * 10**6, e) for e in range(episodes)]
 
+    noise = float(cfg.get("action_noise", 0.0))
+
     def score(it):
-        return float(evaluate(env_id, _policy_at(record, it), seeds, envs=envs).mean())
+        return float(evaluate(env_id, _policy_at(record, it), seeds, envs=envs,
+                              action_noise=noise).mean())
 
     # re-evaluate the best few evaluated checkpoints with more episodes
     cands = [int(ev["iteration"][i]) for i in np.argsort(-ev["return"])[:4]]
@@ -262,6 +371,7 @@ def save_policies(record: dict, sel: dict, path: Path, command: str) -> Path:
         **sel,
         "replay_episodes_per_iteration": 2 * record["config"]["n_directions"],
         "replay_noise": record["config"]["noise"],
+        "replay_action_noise": float(record["config"].get("action_noise", 0.0)),
         "training_timesteps": int(h["timesteps"][-1]),
         "training_seconds": float(h["seconds"][-1]),
     }
@@ -354,7 +464,12 @@ def main(argv=None) -> None:
     for flag in ("step_size", "noise"):
         p.add_argument("--" + flag.replace("_", "-"), type=float, default=None,
                        help="default: the env's preset")
+    p.add_argument("--action-noise", type=float, default=None,
+                   help="Gaussian action-noise std in training rollouts (default: the preset's)")
     p.add_argument("--max-seconds", type=float, default=None, help="optional wall-clock cap")
+    p.add_argument("--checkpoint", type=Path, default=None,
+                   help="write the training state here (atomically) every few iterations")
+    p.add_argument("--resume", action="store_true", help="continue from --checkpoint if it exists")
     p.add_argument("--out", type=Path, default=None, help="default: the package's policies/")
     p.add_argument("--reselect-only", action="store_true",
                    help="no training: only re-pick the medium policy of an existing file")
@@ -364,12 +479,15 @@ def main(argv=None) -> None:
         reselect_medium(out)
         return
     cfg = ARSConfig(**{**asdict(ARS_PRESETS[a.env]), "seed": a.seed})
-    for flag in ("n_directions", "top_directions", "max_iterations", "step_size", "noise"):
+    for flag in ("n_directions", "top_directions", "max_iterations", "step_size", "noise",
+                 "action_noise"):
         if getattr(a, flag) is not None:
             setattr(cfg, flag, getattr(a, flag))
     cfg.max_seconds = a.max_seconds
     signal.signal(signal.SIGTERM, _interrupt)
-    record = train_ars(cfg)
+    if a.resume and a.checkpoint is None:
+        p.error("--resume needs --checkpoint")
+    record = train_ars(cfg, checkpoint=a.checkpoint, resume=a.resume)
     sel = select_policies(record)
     cmd = "python -m torchrl_defog.datasets.ars " + " ".join(argv or sys.argv[1:])
     save_policies(record, sel, out, cmd)

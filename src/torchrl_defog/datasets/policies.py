@@ -34,6 +34,10 @@ class PolicyRecord:
         return float(self.meta["replay_noise"])
 
     @property
+    def replay_action_noise(self) -> float:
+        return float(self.meta.get("replay_action_noise", 0.0))
+
+    @property
     def replay_episodes_per_iteration(self) -> int:
         return int(self.meta["replay_episodes_per_iteration"])
 
