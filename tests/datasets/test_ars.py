@@ -155,6 +155,5 @@ def test_action_noise_training_is_deterministic_and_recorded(tmp_path):
     td = load_dataset(r.path)
     ep0 = td[td["episode"] == td["episode"][0]]
     M, mean, std = rec.replay_M[0], rec.replay_mean[0], rec.replay_std[0]
-    from torchrl_defog.datasets.generate import _LEVEL_CODE  # noqa: F401  (level exists)
     lin = np.clip(((ep0["observation"].double().numpy() - mean) / std) @ M.T, -1, 1)
     assert np.abs(ep0["action"].double().numpy() - lin).max() > 0.05

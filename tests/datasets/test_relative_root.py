@@ -1,5 +1,3 @@
-import os
-
 from torchrl_defog.data.minari import load_dataset
 from torchrl_defog.datasets import generate_dataset
 
