@@ -11,6 +11,7 @@ import importlib
 import sys
 
 SUBCOMMANDS: dict[str, str] = {
+    "ars": "torchrl_defog.datasets.ars_cmd",
     "collect": "torchrl_defog.datasets.collect_cmd",
     "train": "torchrl_defog.trainers.train_cmd",
     "eval": "torchrl_defog.eval.eval_cmd",

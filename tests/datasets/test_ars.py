@@ -1,4 +1,5 @@
 import json
+from dataclasses import asdict
 
 import numpy as np
 import pytest
@@ -49,7 +50,7 @@ def test_saved_policy_file_drives_generation(tmp_path):
 
 
 def test_missing_policy_file(tmp_path):
-    with pytest.raises(FileNotFoundError, match="python -m torchrl_defog.datasets.ars --env hopper"):
+    with pytest.raises(FileNotFoundError, match="defog ars --env hopper"):
         load_policy_record("hopper", tmp_path / "none.npz")
 
 
@@ -157,3 +158,82 @@ def test_action_noise_training_is_deterministic_and_recorded(tmp_path):
     M, mean, std = rec.replay_M[0], rec.replay_mean[0], rec.replay_std[0]
     lin = np.clip(((ep0["observation"].double().numpy() - mean) / std) @ M.T, -1, 1)
     assert np.abs(ep0["action"].double().numpy() - lin).max() > 0.05
+
+
+def test_select_policies_scores_with_dataset_noise_and_aims_at_the_middle(monkeypatch):
+    import torchrl_defog.datasets.ars as ars
+
+    n_it = 40
+    # iteration i's policy is recognisable by its matrix: M = i everywhere
+    hist = {"M": np.stack([np.full((3, 11), float(i)) for i in range(n_it + 1)]),
+            "mean": np.zeros((n_it + 1, 11)), "std": np.ones((n_it + 1, 11))}
+    evals = {"iteration": np.arange(5, n_it + 1, 5),
+             "return": np.array([100, 300, 350, 420, 500, 900, 1000, 980.0])}
+    record = {"config": asdict(_tiny_cfg()), "history": hist, "evals": evals}
+    # the "true" noisy score of iteration i: rises to 1000 at 35, 950 at 40
+    true = {5: 90, 10: 300, 15: 340, 20: 410, 25: 480, 30: 880, 35: 1000, 40: 950}
+    seen = []
+
+    def fake_evaluate(env_id, policy, seeds, n_envs=8, envs=None, action_noise=0.0):
+        it = int(policy.M[0, 0])
+        seen.append((it, action_noise, len(seeds)))
+        return np.full(len(seeds), float(true[it]))
+
+    monkeypatch.setattr(ars, "evaluate", fake_evaluate)
+    sel = ars.select_policies(record, log=lambda *_: None)
+    assert sel["expert_iteration"] == 35 and sel["expert_return"] == 1000
+    # range [333, 500], middle 416.7: iteration 20 (410) beats 15 (340) and 25 (480)
+    assert sel["medium_iteration"] == 20 and sel["medium_return"] == 410
+    assert all(noise == 0.1 and n == 20 for _, noise, n in seen)
+    # the top four evaluations (35, 40, 30, 25) were rescored; 5 (eval 100 < 0.5 * 333) was not
+    assert {35, 40, 30, 25} <= {it for it, _, _ in seen} and 5 not in {it for it, _, _ in seen}
+
+
+def test_reproduce_command_lists_only_what_differs_from_the_preset():
+    from torchrl_defog.datasets.ars import ARS_PRESETS, reproduce_command
+
+    cfg = ARS_PRESETS["walker2d"]
+    assert reproduce_command(cfg, cfg.max_iterations) == "defog ars --env walker2d"
+    cfg = ARSConfig(**{**asdict(cfg), "seed": 3, "action_noise": 0.1, "max_iterations": 3000})
+    # a run stopped after 120 iterations is reproduced by --max-iterations 120
+    assert reproduce_command(cfg, 120) == (
+        "defog ars --env walker2d --seed 3 --max-iterations 120 --action-noise 0.1")
+
+
+def test_defog_ars_cli_writes_a_policy_file_with_its_command(tmp_path):
+    from torchrl_defog.cli import main
+
+    out = tmp_path / "hopper.npz"
+    flags = ["--n-directions", "1", "--top-directions", "1", "--max-iterations", "10"]
+    main(["ars", "--env", "hopper", *flags, "--out", str(out),
+          "--checkpoint", str(tmp_path / "ck.npz")])
+    rec = load_policy_record("hopper", out)
+    assert rec.meta["command"] == "defog ars --env hopper " + " ".join(flags)
+    assert rec.meta["selection_action_noise"] == 0.1 and rec.meta["expert_iteration"] == 10
+    assert rec.meta["medium_iteration"] == 5 and rec.replay_M.shape[0] == 5
+    # resuming the finished run trains nothing and writes the same policies
+    out2 = tmp_path / "again.npz"
+    main(["ars", "--env", "hopper", *flags, "--out", str(out2),
+          "--checkpoint", str(tmp_path / "ck.npz"), "--resume"])
+    np.testing.assert_array_equal(load_policy_record("hopper", out2).expert.M, rec.expert.M)
+
+
+def test_select_policies_refines_between_evaluations(monkeypatch):
+    import torchrl_defog.datasets.ars as ars
+
+    n_it = 30
+    hist = {"M": np.stack([np.full((3, 11), float(i)) for i in range(n_it + 1)]),
+            "mean": np.zeros((n_it + 1, 11)), "std": np.ones((n_it + 1, 11))}
+    evals = {"iteration": np.array([10, 20, 30]), "return": np.array([300, 900, 1000.0])}
+    record = {"config": asdict(_tiny_cfg()), "history": hist, "evals": evals}
+    # scores jump from 300 (iteration 10) to 900 (20); iteration 14 is the first in the band
+    true = {i: 300 + 60 * (i - 10) for i in range(10, 21)} | {30: 1000}
+
+    def fake_evaluate(env_id, policy, seeds, n_envs=8, envs=None, action_noise=0.0):
+        return np.full(len(seeds), float(true[int(policy.M[0, 0])]))
+
+    monkeypatch.setattr(ars, "evaluate", fake_evaluate)
+    sel = ars.select_policies(record, log=lambda *_: None)
+    assert sel["expert_iteration"] == 30
+    # band: 416.7 +/- 41.7 -> [375, 458]; 11: 360, 12: 420
+    assert sel["medium_iteration"] == 12 and sel["medium_return"] == 420

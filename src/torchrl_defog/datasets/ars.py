@@ -16,24 +16,22 @@ on Ctrl-C) and resume from it; a resumed run is bit-identical to an uninterrupte
 
 Rebuild the shipped policies (``datasets/policies/<env>.npz``) with::
 
-    python -m torchrl_defog.datasets.ars --env hopper
-    python -m torchrl_defog.datasets.ars --env halfcheetah
-    python -m torchrl_defog.datasets.ars --env walker2d
+    defog ars --env hopper
+    defog ars --env halfcheetah
+    defog ars --env walker2d
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
-import signal
-import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .registry import ACTION_NOISE, ENVS, env_entry, normalized_score
+from .registry import ACTION_NOISE, env_entry, normalized_score
 from .rollout import episode_seed, make_env, run_episodes
 
 __all__ = ["ARSConfig", "ARS_PRESETS", "LinearPolicy", "train_ars", "main"]
@@ -64,11 +62,15 @@ class ARSConfig:
 _RESUMABLE = ("max_iterations", "max_seconds", "target_return", "checkpoint_every")
 
 
-# The paper's V2-t hyper-parameters; max_iterations are those of the shipped policies' runs.
+# The shipped policies' runs (max_iterations: where each was stopped). Hopper: the paper's V2-t
+# values. Walker2d and HalfCheetah: N=16, b=8 (the paper's settings learnt too slowly or
+# oscillated here); HalfCheetah also trains with the datasets' action noise, because a policy
+# trained without it (5600 noise-free) lost 37% of its return under action noise 0.1.
 ARS_PRESETS: dict[str, ARSConfig] = {
     "hopper": ARSConfig("hopper", 8, 4, 0.01, 0.025, 1.0, max_iterations=180),
-    "halfcheetah": ARSConfig("halfcheetah", 32, 4, 0.02, 0.03, 0.0, max_iterations=140),
-    "walker2d": ARSConfig("walker2d", 16, 8, 0.02, 0.03, 1.0, max_iterations=334),
+    "halfcheetah": ARSConfig("halfcheetah", 16, 8, 0.02, 0.03, 0.0, max_iterations=642,
+                             action_noise=0.1),
+    "walker2d": ARSConfig("walker2d", 16, 8, 0.02, 0.03, 1.0, max_iterations=508),
 }
 
 
@@ -308,48 +310,78 @@ def _policy_at(record: dict, it: int) -> LinearPolicy:
     return LinearPolicy(h["M"][it], h["mean"][it], h["std"][it])
 
 
-def select_policies(
-    record: dict, *, medium_ratio=(1 / 3, 1 / 2), episodes: int = 10, log=print
-) -> dict:
-    """Pick the expert (best evaluated policy) and the medium checkpoint.
+def _pick_medium(candidates, score, expert_ret, medium_ratio, log):
+    """Scan ``candidates`` earliest first; return ``(candidate, score(candidate))`` of the first one
+    scoring in the central half of the medium range, else of the one closest to its middle."""
+    lo, hi = medium_ratio[0] * expert_ret, medium_ratio[1] * expert_ret
+    mid, quarter = 0.5 * (lo + hi), 0.25 * (hi - lo)
+    best = None
+    for c in candidates:
+        it, ret = scored = score(c)
+        log(f"  iteration {it}: return {ret:.1f} ({ret / expert_ret:.2f} of expert)")
+        if best is None or abs(ret - mid) < abs(best[1][1] - mid):
+            best = (c, scored)
+        if abs(ret - mid) <= quarter:
+            break
+    return best
 
-    The medium policy is the earliest evaluated checkpoint whose re-evaluated return lies in
-    ``medium_ratio`` times the expert return (the closest to the middle of the range otherwise).
+
+def select_policies(
+    record: dict, *, medium_ratio=(1 / 3, 1 / 2), episodes: int = 20,
+    action_noise: float = ACTION_NOISE, max_candidates: int = 16, log=print,
+) -> dict:
+    """Pick the expert and the medium checkpoint, scored as the datasets are rolled out.
+
+    Every score here is the mean return on ``episodes`` episodes with Gaussian action noise
+    ``action_noise`` (the expert and medium datasets' noise). The expert is the best of the four
+    best periodically evaluated checkpoints. Medium candidates are the first ``max_candidates``
+    evaluated checkpoints before the expert whose training-time evaluation lies in a wide window
+    (half the low end to twice the high end of ``medium_ratio`` times the expert's score; all of
+    them if none does). Scanned earliest first, the first one scoring in the central half of
+    the range becomes medium; if none does, every iteration between two scored checkpoints that
+    straddle the middle is scanned the same way, and otherwise the one closest to the middle is
+    kept. Early, as D4RL's medium (a policy stopped part-way), and away from the edges so that
+    the generated dataset stays inside the range despite episode-to-episode variance.
     """
     cfg = record["config"]
     env_id = env_entry(cfg["env"]).env_id
     ev = record["evals"]
-    envs = [make_env(env_id) for _ in range(episodes)]
+    envs = [make_env(env_id) for _ in range(min(episodes, 16))]
     seeds = [episode_seed(cfg["seed"], 2 * 10**6, e) for e in range(episodes)]
 
-    noise = float(cfg.get("action_noise", 0.0))
-
     def score(it):
-        return float(evaluate(env_id, _policy_at(record, it), seeds, envs=envs,
-                              action_noise=noise).mean())
+        return float(evaluate(env_id, _policy_at(record, it), seeds, n_envs=len(envs), envs=envs,
+                              action_noise=action_noise).mean())
 
-    # re-evaluate the best few evaluated checkpoints with more episodes
-    cands = [int(ev["iteration"][i]) for i in np.argsort(-ev["return"])[:4]]
+    cands = [int(ev["iteration"][i]) for i in np.argsort(-ev["return"], kind="stable")[:4]]
     scored = {it: score(it) for it in cands}
     expert_it = max(scored, key=scored.get)
     expert_ret = scored[expert_it]
-    log(f"expert: iteration {expert_it}, return {expert_ret:.1f}")
+    log(f"expert: iteration {expert_it}, return {expert_ret:.1f} with action noise {action_noise}")
     lo, hi = medium_ratio[0] * expert_ret, medium_ratio[1] * expert_ret
-    mid = 0.5 * (lo + hi)
-    best = None
-    for i in range(len(ev["iteration"])):
-        it = int(ev["iteration"][i])
-        if it >= expert_it or not (0.6 * lo <= ev["return"][i] <= 1.4 * hi):
-            continue
-        ret = score(it)
-        if lo <= ret <= hi:
-            best = (it, ret)
-            break
-        if best is None or abs(ret - mid) < abs(best[1] - mid):
-            best = (it, ret)
-    if best is None:
-        raise RuntimeError("no checkpoint before the expert to serve as medium policy")
-    medium_it, medium_ret = best
+    before = [(int(it), float(r)) for it, r in zip(ev["iteration"], ev["return"]) if it < expert_it]
+    if not before:
+        raise RuntimeError("no evaluated checkpoint before the expert to serve as medium policy")
+    window = [it for it, r in before if 0.5 * lo <= r <= 2.0 * hi] or [it for it, _ in before]
+    coarse = {}
+
+    def score_it(it):
+        coarse[it] = score(it)
+        return it, coarse[it]
+
+    best = _pick_medium(window[:max_candidates], score_it, expert_ret, medium_ratio, log)
+    mid, quarter = 0.5 * (lo + hi), 0.25 * (hi - lo)
+    if abs(best[1][1] - mid) > quarter:
+        # no evaluated checkpoint in the band: look at every iteration between two scored ones
+        # whose scores straddle the middle (earliest such pair first)
+        its = sorted(coarse)
+        fine = [i for a, b in zip(its, its[1:]) if (coarse[a] - mid) * (coarse[b] - mid) < 0
+                for i in range(a + 1, b)][:max_candidates]
+        if fine:
+            refined = _pick_medium(fine, score_it, expert_ret, medium_ratio, log)
+            if abs(refined[1][1] - mid) < abs(best[1][1] - mid):
+                best = refined
+    medium_it, medium_ret = best[1]
     log(f"medium: iteration {medium_it}, return {medium_ret:.1f} "
         f"({medium_ret / expert_ret:.2f} of expert)")
     return {
@@ -357,6 +389,8 @@ def select_policies(
         "expert_return": expert_ret,
         "medium_iteration": medium_it,
         "medium_return": medium_ret,
+        "selection_action_noise": action_noise,
+        "selection_episodes": episodes,
     }
 
 
@@ -395,44 +429,36 @@ def save_policies(record: dict, sel: dict, path: Path, command: str) -> Path:
 
 
 def reselect_medium(
-    path: Path, *, medium_ratio=(1 / 3, 1 / 2), episodes: int = 10,
+    path: Path, *, medium_ratio=(1 / 3, 1 / 2), episodes: int = 20,
     action_noise: float = ACTION_NOISE, grid: int = 24, log=print,
 ) -> dict:
     """Re-pick the medium policy of a policy file with the datasets' action noise.
 
     The expert and candidate checkpoints (about ``grid`` of the stored pre-medium iterations,
-    earliest first) are scored with Gaussian action noise ``action_noise``, as the expert and
-    medium datasets are generated; the earliest candidate scoring within ``medium_ratio`` of the
-    noisy expert return becomes medium (the closest to the middle of the range otherwise) and
-    the replay checkpoints are cut to the iterations before it. The file is rewritten in place.
+    and the current medium) are scored with Gaussian action noise ``action_noise`` on
+    ``episodes`` episodes, as the expert and medium datasets are generated, and picked by the
+    rule of ``select_policies``; the replay checkpoints are cut to the iterations before the new
+    medium. The file is rewritten in place.
     """
     with np.load(path) as z:
         data = {k: z[k] for k in z.files}
     meta = json.loads(str(data["meta"]))
     env_id = env_entry(meta["config"]["env"]).env_id
-    envs = [make_env(env_id) for _ in range(episodes)]
+    envs = [make_env(env_id) for _ in range(min(episodes, 16))]
     seeds = [episode_seed(meta["config"]["seed"], 3 * 10**6, e) for e in range(episodes)]
 
     def score(prefix, i=None):
         get = (lambda k: data[f"{prefix}_{k}"]) if i is None else (lambda k: data[f"{prefix}_{k}"][i])
         pol = LinearPolicy(*(get(k).astype(np.float64) for k in ("M", "mean", "std")))
-        return float(evaluate(env_id, pol, seeds, envs=envs, action_noise=action_noise).mean())
+        return float(evaluate(env_id, pol, seeds, n_envs=len(envs), envs=envs,
+                              action_noise=action_noise).mean())
 
     expert_ret = score("expert")
-    lo, hi = medium_ratio[0] * expert_ret, medium_ratio[1] * expert_ret
-    mid = 0.5 * (lo + hi)
     n = len(data["replay_M"])
     cands = [("medium", None, n)] + [("replay", i, i) for i in range(0, n, max(1, n // grid))]
-    best = None
-    for prefix, i, it in sorted(cands, key=lambda c: c[2]):
-        ret = score(prefix, i)
-        log(f"  iteration {it}: return {ret:.1f} ({ret / expert_ret:.2f} of expert)")
-        if lo <= ret <= hi:
-            best = (prefix, i, it, ret)
-            break
-        if best is None or abs(ret - mid) < abs(best[3] - mid):
-            best = (prefix, i, it, ret)
-    prefix, i, it, ret = best
+    cands.sort(key=lambda c: c[2])
+    (prefix, i, _), (it, ret) = _pick_medium(
+        cands, lambda c: (c[2], score(c[0], c[1])), expert_ret, medium_ratio, log)
     if prefix == "replay":
         for k in ("M", "mean", "std"):
             data[f"medium_{k}"] = data[f"replay_{k}"][i]
@@ -451,48 +477,29 @@ def _interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
+def reproduce_command(cfg: ARSConfig, completed_iterations: int) -> str:
+    """The ``defog ars`` command that retrains exactly this run (flags that differ from the
+    preset; ``--max-iterations`` is the number of iterations actually completed)."""
+    from .ars_cmd import CLI_FLAGS
+
+    preset = ARS_PRESETS[cfg.env]
+    parts = ["defog ars", f"--env {cfg.env}"]
+    if cfg.seed != preset.seed:
+        parts.append(f"--seed {cfg.seed}")
+    for flag in CLI_FLAGS:
+        value = completed_iterations if flag == "max_iterations" else getattr(cfg, flag)
+        if value != getattr(preset, flag):
+            parts.append(f"--{flag.replace('_', '-')} {value}")
+    return " ".join(parts)
+
+
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(
-        prog="python -m torchrl_defog.datasets.ars",
-        description="Train ARS behaviour policies and write datasets/policies/<env>.npz",
-    )
-    p.add_argument("--env", required=True, choices=sorted(ENVS))
-    p.add_argument("--seed", type=int, default=0)
-    for flag in ("n_directions", "top_directions", "max_iterations"):
-        p.add_argument("--" + flag.replace("_", "-"), type=int, default=None,
-                       help="default: the env's preset")
-    for flag in ("step_size", "noise"):
-        p.add_argument("--" + flag.replace("_", "-"), type=float, default=None,
-                       help="default: the env's preset")
-    p.add_argument("--action-noise", type=float, default=None,
-                   help="Gaussian action-noise std in training rollouts (default: the preset's)")
-    p.add_argument("--max-seconds", type=float, default=None, help="optional wall-clock cap")
-    p.add_argument("--checkpoint", type=Path, default=None,
-                   help="write the training state here (atomically) every few iterations")
-    p.add_argument("--resume", action="store_true", help="continue from --checkpoint if it exists")
-    p.add_argument("--out", type=Path, default=None, help="default: the package's policies/")
-    p.add_argument("--reselect-only", action="store_true",
-                   help="no training: only re-pick the medium policy of an existing file")
-    a = p.parse_args(argv)
-    out = a.out or Path(__file__).parent / "policies" / f"{a.env}.npz"
-    if a.reselect_only:
-        reselect_medium(out)
-        return
-    cfg = ARSConfig(**{**asdict(ARS_PRESETS[a.env]), "seed": a.seed})
-    for flag in ("n_directions", "top_directions", "max_iterations", "step_size", "noise",
-                 "action_noise"):
-        if getattr(a, flag) is not None:
-            setattr(cfg, flag, getattr(a, flag))
-    cfg.max_seconds = a.max_seconds
-    signal.signal(signal.SIGTERM, _interrupt)
-    if a.resume and a.checkpoint is None:
-        p.error("--resume needs --checkpoint")
-    record = train_ars(cfg, checkpoint=a.checkpoint, resume=a.resume)
-    sel = select_policies(record)
-    cmd = "python -m torchrl_defog.datasets.ars " + " ".join(argv or sys.argv[1:])
-    save_policies(record, sel, out, cmd)
-    reselect_medium(out)
-    print(f"wrote {out}")
+    """``python -m torchrl_defog.datasets.ars ...``: the same as ``defog ars ...``."""
+    from . import ars_cmd
+
+    p = argparse.ArgumentParser(prog="python -m torchrl_defog.datasets.ars", description=ars_cmd.HELP)
+    ars_cmd.add_arguments(p)
+    ars_cmd.run(p.parse_args(argv))
 
 
 if __name__ == "__main__":

@@ -67,6 +67,6 @@ def load_policy_record(env: str, path: str | Path | None = None) -> PolicyRecord
     if not p.is_file():
         raise FileNotFoundError(
             f"no behaviour-policy file for env {entry.name!r} at {p}; rebuild it with "
-            f"`python -m torchrl_defog.datasets.ars --env {entry.name}`"
+            f"`defog ars --env {entry.name}`"
         )
     return _load(str(p.resolve()), entry.name)
