@@ -239,3 +239,19 @@ def test_fast_trunk_equals_hf_forward(with_mask):
         m.transformer.drop.p = 0.0
         m.train()
     torch.testing.assert_close(hf(**x, **kw)[mask], fast(**x, **kw)[mask])
+
+
+def test_no_transformers_vocab_warning_on_construction():
+    """transformers >= 5 warns about bos/eos ids under TorchRL's vocab_size=1; it is filtered."""
+    import subprocess
+    import sys
+
+    code = ("from torchrl_defog.modules.transformer import DropSpanDecisionTransformer as D\n"
+            "D(3, 2, config=dict(n_embd=16, n_layer=1, n_head=1, n_inner=32, n_positions=64,"
+            " activation='relu', resid_pdrop=0.1, attn_pdrop=0.1))\n"
+            "import transformers.utils.logging as L\n"
+            "L.get_logger('transformers.configuration_utils').warning('other warning stays')\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "token_id must be" not in r.stderr
+    assert "other warning stays" in r.stderr

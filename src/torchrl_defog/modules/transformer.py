@@ -1,6 +1,7 @@
 """The DeFog sequence model: TorchRL's Decision Transformer plus drop-span (and timestep) embeddings."""
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping
 
 import torch
@@ -12,6 +13,23 @@ __all__ = ["DropSpanDecisionTransformer", "load_vanilla_dt_state_dict"]
 
 # Std of the normal init of the new embedding tables (GPT-2's ``initializer_range``).
 _EMBED_INIT_STD = 0.02
+
+
+class _TorchRLVocabWarningFilter(logging.Filter):
+    """Drop transformers' warning about GPT-2's bos/eos token ids under TorchRL's ``vocab_size=1``.
+
+    TorchRL builds its GPT-2 trunk with ``vocab_size=1`` (it embeds tokens itself); transformers
+    >= 5 then warns once per process that the default bos/eos ids (50256) lie outside the
+    vocabulary. They are never used; only that exact message is filtered.
+    """
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        msg = record.getMessage()
+        return not ("_token_id must be `None` or an integer within the vocabulary" in msg
+                    and "(between 0 and 0)" in msg)
+
+
+logging.getLogger("transformers.configuration_utils").addFilter(_TorchRLVocabWarningFilter())
 
 
 class DropSpanDecisionTransformer(DecisionTransformer):
