@@ -1,32 +1,24 @@
 """Behaviour policies (ARS) and D4RL-like Minari datasets for Hopper, HalfCheetah and Walker2d.
 
 See ``README.md`` next to this file for the levels, default sizes and how the shipped policies
-were trained.
+were trained. The generator (gymnasium, Minari, TorchRL) is imported on first use, so that the
+``defog`` command line and the registry stay cheap to import.
 """
-from .generate import (
-    ACTION_NOISE,
-    DEFAULT_STEPS,
-    CollectResult,
-    collect_dataset,
-    dataset_id_for,
-    datasets_root,
-    generate_dataset,
-    write_minari_dataset,
-)
-from .registry import ENVS, LEVELS, EnvEntry, env_entry, normalized_score
+from __future__ import annotations
 
-__all__ = [
-    "ACTION_NOISE",
-    "DEFAULT_STEPS",
-    "ENVS",
-    "LEVELS",
-    "CollectResult",
-    "EnvEntry",
-    "collect_dataset",
-    "dataset_id_for",
-    "datasets_root",
-    "env_entry",
-    "generate_dataset",
-    "normalized_score",
-    "write_minari_dataset",
-]
+import importlib
+
+from .registry import ACTION_NOISE, ENVS, LEVELS, EnvEntry, env_entry, normalized_score
+
+_LAZY = {name: "torchrl_defog.datasets.generate" for name in (
+    "DEFAULT_STEPS", "CollectResult", "collect_dataset", "dataset_id_for", "datasets_root",
+    "generate_dataset", "write_minari_dataset",
+)}
+
+__all__ = ["ACTION_NOISE", "ENVS", "LEVELS", "EnvEntry", "env_entry", "normalized_score", *_LAZY]
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'torchrl_defog.datasets' has no attribute {name!r}")

@@ -328,16 +328,16 @@ def _pick_medium(candidates, score, expert_ret, medium_ratio, log):
 
 def select_policies(
     record: dict, *, medium_ratio=(1 / 3, 1 / 2), episodes: int = 20,
-    action_noise: float = ACTION_NOISE, max_candidates: int = 16, log=print,
+    action_noise: float = ACTION_NOISE, max_candidates: int = 24, log=print,
 ) -> dict:
     """Pick the expert and the medium checkpoint, scored as the datasets are rolled out.
 
     Every score here is the mean return on ``episodes`` episodes with Gaussian action noise
     ``action_noise`` (the expert and medium datasets' noise). The expert is the best of the four
     best periodically evaluated checkpoints. Medium candidates are the first ``max_candidates``
-    evaluated checkpoints before the expert whose training-time evaluation lies in a wide window
-    (half the low end to twice the high end of ``medium_ratio`` times the expert's score; all of
-    them if none does). Scanned earliest first, the first one scoring in the central half of
+    evaluated checkpoints before the expert whose training-time evaluation lies in a window
+    around the range (0.7 times its low end to 1.5 times its high end, the range being
+    ``medium_ratio`` times the expert's score; all of them if none does). Scanned earliest first, the first one scoring in the central half of
     the range becomes medium; if none does, every iteration between two scored checkpoints that
     straddle the middle is scanned the same way, and otherwise the one closest to the middle is
     kept. Early, as D4RL's medium (a policy stopped part-way), and away from the edges so that
@@ -362,14 +362,17 @@ def select_policies(
     before = [(int(it), float(r)) for it, r in zip(ev["iteration"], ev["return"]) if it < expert_it]
     if not before:
         raise RuntimeError("no evaluated checkpoint before the expert to serve as medium policy")
-    window = [it for it, r in before if 0.5 * lo <= r <= 2.0 * hi] or [it for it, _ in before]
+    window = [it for it, r in before if 0.7 * lo <= r <= 1.5 * hi] or [it for it, _ in before]
     coarse = {}
 
     def score_it(it):
         coarse[it] = score(it)
         return it, coarse[it]
 
-    best = _pick_medium(window[:max_candidates], score_it, expert_ret, medium_ratio, log)
+    window = window[:max_candidates]
+    # and the next evaluated checkpoint, so that a jump across the band can be refined below
+    window += [it for it, _ in before if it > window[-1]][:1]
+    best = _pick_medium(window, score_it, expert_ret, medium_ratio, log)
     mid, quarter = 0.5 * (lo + hi), 0.25 * (hi - lo)
     if abs(best[1][1] - mid) > quarter:
         # no evaluated checkpoint in the band: look at every iteration between two scored ones
