@@ -16,9 +16,13 @@ import tempfile
 import time
 from pathlib import Path
 
+import torch
+
 from torchrl_defog.data.minari import load_dataset
 from torchrl_defog.datasets import collect_dataset
 from torchrl_defog.datasets.registry import ENVS, LEVELS, normalized_score
+
+MAX_EPISODE_STEPS = 1000  # the three envs' time limit
 
 # the issue's acceptance targets (normalised expert score)
 EXPERT_TARGET = {"hopper": 70.0, "walker2d": 70.0, "halfcheetah": 40.0}
@@ -49,11 +53,20 @@ def main(argv=None) -> None:
                 r = collect_dataset(env, level, seed=a.seed, out=root, overwrite=True)
                 seconds = time.perf_counter() - t0
                 td = load_dataset(r.path)
-                # recompute the score from what was written, not from the generator's summary
-                ends = td["next", "done"].squeeze(-1)
-                n_eps = int(td["episode"].unique().numel())
-                mean_return = float(td["next", "reward"].sum()) / n_eps
-                assert td.numel() == r.transitions and int(ends.sum()) == n_eps == r.episodes
+                # recompute the score from what was written, not from the generator's summary:
+                # per-episode returns, leaving out an episode cut short by the size limit
+                ep = td["episode"].reshape(-1)
+                ids, lengths = ep.unique_consecutive(return_counts=True)
+                returns = torch.zeros(len(ids), dtype=torch.float64).index_add_(
+                    0, torch.repeat_interleave(torch.arange(len(ids)), lengths),
+                    td["next", "reward"].reshape(-1).double())
+                last = lengths.cumsum(0) - 1
+                term = td["next", "terminated"].reshape(-1)[last]
+                complete = term | (lengths >= MAX_EPISODE_STEPS)
+                n_eps = len(ids)
+                mean_return = float(returns[complete].mean() if complete.any() else returns.mean())
+                assert td.numel() == r.transitions and n_eps == r.episodes
+                assert abs(mean_return - r.mean_return) <= 1e-3 * max(1.0, abs(mean_return))
                 if level == "expert":
                     expert_return = mean_return
                 share = (mean_return / expert_return

@@ -309,9 +309,11 @@ def collect_dataset(
 
         bar = tqdm(total=max_steps, unit="step", desc=dsid)
 
-        def update(n):
+        def update_bar(n):
             # episodes still running past `steps` are cut afterwards: keep the bar at the cap
             bar.update(n if max_steps is None else max(0, min(n, max_steps - bar.n)))
+
+        update = update_bar
     t0 = time.perf_counter()
     try:
         stats = run_episodes(
