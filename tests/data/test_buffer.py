@@ -1,7 +1,6 @@
 """make_defog_buffer: state save/restore, TorchRL losses, placeholders, ablation switches."""
 import pytest
 import torch
-from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torchrl.envs.transforms import Transform
 from torchrl.objectives import DTLoss

@@ -1,4 +1,3 @@
-import os
 import signal
 import subprocess
 import sys
@@ -66,7 +65,6 @@ def _make(seed=0, steps=30, ckpt=None, every=0):
 
 def test_loss_decreases_and_grad_clip_after_backward():
     tr, loss = _make(steps=200)
-    first = None
     logs = []
     tr.register_op("post_step", lambda t, l: logs.append(l))
     tr.train()
