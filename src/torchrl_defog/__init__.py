@@ -5,30 +5,26 @@ missing optional piece only fails when it is used.
 """
 from __future__ import annotations
 
-import importlib
-
-from .drop import BernoulliDrop, DropProcess, LinearDropRate, MarkovDrop
+from ._lazy import lazy_exports
 
 __version__ = "0.1.0"
 
 # name -> submodule that defines it
-_LAZY = {
-    "FrameDropTransform": "torchrl_defog.envs",
-    "FrameDropSampler": "torchrl_defog.data",
-    "make_defog_buffer": "torchrl_defog.data",
-    "DropSpanDecisionTransformer": "torchrl_defog.modules",
-    "DeFogActor": "torchrl_defog.modules",
-    "OnlineDeFogActor": "torchrl_defog.modules",
-    "DeFogInferenceWrapper": "torchrl_defog.modules",
-    "freeze_trunk": "torchrl_defog.modules",
-    "evaluate_drop_rates": "torchrl_defog.eval",
+_EXPORTS = {
+    "BernoulliDrop": ".drop",
+    "MarkovDrop": ".drop",
+    "DropProcess": ".drop",
+    "LinearDropRate": ".drop",
+    "FrameDropTransform": ".envs",
+    "FrameDropSampler": ".data",
+    "make_defog_buffer": ".data",
+    "DropSpanDecisionTransformer": ".modules",
+    "DeFogActor": ".modules",
+    "OnlineDeFogActor": ".modules",
+    "DeFogInferenceWrapper": ".modules",
+    "freeze_trunk": ".modules",
+    "evaluate_drop_rates": ".eval",
 }
 
-__all__ = ["BernoulliDrop", "MarkovDrop", "DropProcess", "LinearDropRate", *_LAZY]
-
-
-def __getattr__(name):
-    if name in _LAZY:
-        module = importlib.import_module(_LAZY[name])
-        return getattr(module, name)
-    raise AttributeError(f"module 'torchrl_defog' has no attribute {name!r}")
+__all__ = list(_EXPORTS)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

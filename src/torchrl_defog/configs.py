@@ -19,7 +19,7 @@ import json
 from dataclasses import dataclass, fields
 from typing import Any, Dict, List, Optional, Tuple
 
-from .drop import check_rate
+from ._validation import check_rate
 
 __all__ = ["RunConfig", "PRESETS", "get_preset", "list_presets", "ENV_TARGETS"]
 

@@ -22,6 +22,8 @@ from typing import Optional, Union
 
 import torch
 
+from ._validation import check_rate
+
 __all__ = [
     "DropProcess",
     "BernoulliDrop",
@@ -35,21 +37,6 @@ __all__ = [
     "LinearDropRate",
     "as_drop_schedule",
 ]
-
-
-def check_rate(value: float, name: str = "drop_rate") -> float:
-    """Validate a probability and return it as a float.
-
-    Raises ``ValueError`` naming ``name`` and the value when it is not a finite number in
-    ``[0, 1]``.
-    """
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise TypeError(f"{name} must be a number in [0, 1], got {value!r}") from None
-    if math.isnan(v) or not 0.0 <= v <= 1.0:
-        raise ValueError(f"{name} must be in [0, 1], got {value!r}")
-    return v
 
 
 class DropProcess:

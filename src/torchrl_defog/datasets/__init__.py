@@ -4,21 +4,12 @@ See ``README.md`` next to this file for the levels, default sizes and how the sh
 were trained. The generator (gymnasium, Minari, TorchRL) is imported on first use, so that the
 ``defog`` command line and the registry stay cheap to import.
 """
-from __future__ import annotations
-
-import importlib
-
+from .._lazy import lazy_exports
 from .registry import ACTION_NOISE, ENVS, LEVELS, EnvEntry, env_entry, normalized_score
 
-_LAZY = {name: "torchrl_defog.datasets.generate" for name in (
+_EXPORTS = {name: ".generate" for name in (
     "DEFAULT_STEPS", "CollectResult", "collect_dataset", "dataset_id_for", "datasets_root",
     "generate_dataset", "write_minari_dataset",
 )}
-
-__all__ = ["ACTION_NOISE", "ENVS", "LEVELS", "EnvEntry", "env_entry", "normalized_score", *_LAZY]
-
-
-def __getattr__(name):
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'torchrl_defog.datasets' has no attribute {name!r}")
+__all__ = ["ACTION_NOISE", "ENVS", "LEVELS", "EnvEntry", "env_entry", "normalized_score", *_EXPORTS]
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

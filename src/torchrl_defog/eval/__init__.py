@@ -1,5 +1,9 @@
 """Evaluation: drop-rate sweeps, scores and plots."""
-from .plot import aggregate_seeds, plot_drop_curves
-from .sweep import DropRateSweep, evaluate_drop_rates, make_eval_env
+from .._lazy import lazy_exports
 
-__all__ = ["evaluate_drop_rates", "DropRateSweep", "make_eval_env", "plot_drop_curves", "aggregate_seeds"]
+_EXPORTS = {
+    "evaluate_drop_rates": ".sweep", "DropRateSweep": ".sweep", "make_eval_env": ".sweep",
+    "plot_drop_curves": ".plot", "aggregate_seeds": ".plot",
+}
+__all__ = list(_EXPORTS)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -24,7 +24,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def parse_rates(text: str):
-    from ..drop import check_rate
+    from .._validation import check_rate
 
     try:
         rates = [check_rate(float(t), "drop rate") for t in text.replace(" ", "").split(",") if t]

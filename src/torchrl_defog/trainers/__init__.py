@@ -1,11 +1,14 @@
 """Training: an offline hook-based loop, the DeFog stage hooks, checkpoints, DDP helpers."""
-from .checkpoint import load_checkpoint, save_checkpoint
-from .distributed import DistInfo, cleanup_distributed, init_distributed
-from .hooks import CheckpointHook, DropMaskRefreshHook, EvalHook, FreezeTrunkHook, LogHook
-from .trainer import OfflineTrainer, make_optimizer, sum_losses, warmup_schedule
+from .._lazy import lazy_exports
 
-__all__ = [
-    "OfflineTrainer", "make_optimizer", "warmup_schedule", "sum_losses",
-    "FreezeTrunkHook", "DropMaskRefreshHook", "EvalHook", "CheckpointHook", "LogHook",
-    "save_checkpoint", "load_checkpoint", "DistInfo", "init_distributed", "cleanup_distributed",
-]
+_EXPORTS = {
+    "OfflineTrainer": ".trainer", "make_optimizer": ".trainer", "warmup_schedule": ".trainer",
+    "sum_losses": ".trainer",
+    "FreezeTrunkHook": ".hooks", "DropMaskRefreshHook": ".hooks", "EvalHook": ".hooks",
+    "CheckpointHook": ".hooks", "LogHook": ".hooks",
+    "save_checkpoint": ".checkpoint", "load_checkpoint": ".checkpoint",
+    "DistInfo": ".distributed", "init_distributed": ".distributed",
+    "cleanup_distributed": ".distributed",
+}
+__all__ = list(_EXPORTS)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)
