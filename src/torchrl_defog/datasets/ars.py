@@ -110,16 +110,23 @@ class _RunningMoments:
         return np.where(std < 1e-8, 1.0, std)  # constant features are left unscaled
 
 
-def evaluate(env_id, policy: LinearPolicy, seeds, n_envs=8, envs=None, action_noise=0.0):
-    """Undiscounted returns of ``policy`` (plus Gaussian action noise) for one episode per seed."""
+def _with_action_noise(act, seeds, noise: float):
+    """Wrap a batched policy ``act(obs, j, t)``: episode ``j`` adds Gaussian action noise of std
+    ``noise`` drawn from its own generator, seeded by ``seeds[j]`` (``act`` itself if no noise)."""
+    if not noise:
+        return act
     rngs = [np.random.default_rng([int(s), 7]) for s in seeds]
 
-    def act(o, j, t):
-        a = policy(o)
-        if action_noise:
-            a = a + action_noise * np.stack([rngs[i].standard_normal(a.shape[-1]) for i in j])
-        return a
+    def noisy(o, j, t):
+        a = act(o, j, t)
+        return a + noise * np.stack([rngs[i].standard_normal(a.shape[-1]) for i in j])
 
+    return noisy
+
+
+def evaluate(env_id, policy: LinearPolicy, seeds, n_envs=8, envs=None, action_noise=0.0):
+    """Undiscounted returns of ``policy`` (plus Gaussian action noise) for one episode per seed."""
+    act = _with_action_noise(lambda o, j, t: policy(o), seeds, action_noise)
     return run_episodes(env_id, act, seeds, n_envs=n_envs, envs=envs).returns
 
 
@@ -210,11 +217,10 @@ _EVAL_KEYS = ("iteration", "return", "timesteps", "seconds")
 
 def _save_checkpoint(path: Path, cfg, rng, state, hist, evals, elapsed: float) -> None:
     m = state["moments"]
-    arrays = {f"hist_{k}": np.asarray(v, dtype=np.float64) for k, v in hist.items()}
-    arrays |= {f"evals_{k}": np.asarray(v, dtype=np.float64) for k, v in evals.items()}
+    arrays = {f"hist_{k}": np.asarray(v) for k, v in hist.items()}
+    arrays |= {f"evals_{k}": np.asarray(v) for k, v in evals.items()}
     info = {"config": asdict(cfg), "rng": rng.bit_generator.state, "it": state["it"],
-            "timesteps": state["timesteps"], "moments_n": m.n, "elapsed": elapsed,
-            "obs_dim": int(state["M"].shape[1]), "act_dim": int(state["M"].shape[0])}
+            "timesteps": state["timesteps"], "moments_n": m.n, "elapsed": elapsed}
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as f:
@@ -246,9 +252,6 @@ def _load_checkpoint(path: Path, cfg, rng, state, hist, evals) -> float:
             hist[k] = [x.copy() for x in v] if k in ("M", "mean", "std") else v.tolist()
         for k in evals:
             evals[k] = z[f"evals_{k}"].tolist()
-        hist["timesteps"] = [int(x) for x in hist["timesteps"]]
-        evals["iteration"] = [int(x) for x in evals["iteration"]]
-        evals["timesteps"] = [int(x) for x in evals["timesteps"]]
         return float(info["elapsed"])
 
 
@@ -272,14 +275,11 @@ def _iteration_body(cfg, env_id, envs, rng, state, hist, t0) -> None:
     mats = M[None] + cfg.noise * signs[:, None, None] * np.repeat(deltas, 2, axis=0)
 
     seeds = [episode_seed(cfg.seed, state["it"], e) for e in range(2 * n)]
-    act_rngs = [np.random.default_rng([s, 7]) for s in seeds] if cfg.action_noise else None
 
-    def policy(o, j, t):
-        a = np.einsum("wao,wo->wa", mats[j], (o - mean) / std)
-        if act_rngs is not None:
-            a = a + cfg.action_noise * np.stack([act_rngs[i].standard_normal(a.shape[-1]) for i in j])
-        return a
+    def linear(o, j, t):
+        return np.einsum("wao,wo->wa", mats[j], (o - mean) / std)
 
+    policy = _with_action_noise(linear, seeds, cfg.action_noise)
     st = run_episodes(env_id, policy, seeds, n_envs=2 * n, envs=envs,
                       reward_shift=cfg.reward_shift)
     r = st.returns.reshape(n, 2)
@@ -310,11 +310,16 @@ def _policy_at(record: dict, it: int) -> LinearPolicy:
     return LinearPolicy(h["M"][it], h["mean"][it], h["std"][it])
 
 
+def _medium_band(expert_ret, medium_ratio):
+    """``(middle, half-width)`` of the central half of the medium range."""
+    lo, hi = medium_ratio[0] * expert_ret, medium_ratio[1] * expert_ret
+    return 0.5 * (lo + hi), 0.25 * (hi - lo)
+
+
 def _pick_medium(candidates, score, expert_ret, medium_ratio, log):
     """Scan ``candidates`` earliest first; return ``(candidate, score(candidate))`` of the first one
     scoring in the central half of the medium range, else of the one closest to its middle."""
-    lo, hi = medium_ratio[0] * expert_ret, medium_ratio[1] * expert_ret
-    mid, quarter = 0.5 * (lo + hi), 0.25 * (hi - lo)
+    mid, quarter = _medium_band(expert_ret, medium_ratio)
     best = None
     for c in candidates:
         it, ret = scored = score(c)
@@ -373,7 +378,7 @@ def select_policies(
     # and the next evaluated checkpoint, so that a jump across the band can be refined below
     window += [it for it, _ in before if it > window[-1]][:1]
     best = _pick_medium(window, score_it, expert_ret, medium_ratio, log)
-    mid, quarter = 0.5 * (lo + hi), 0.25 * (hi - lo)
+    mid, quarter = _medium_band(expert_ret, medium_ratio)
     if abs(best[1][1] - mid) > quarter:
         # no evaluated checkpoint in the band: look at every iteration between two scored ones
         # whose scores straddle the middle (earliest such pair first)

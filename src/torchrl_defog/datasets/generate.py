@@ -107,13 +107,13 @@ class _Behaviour:
             M = np.stack([p[0] for p in pols])
             z = (obs - np.stack([p[1] for p in pols])) / np.stack([p[2] for p in pols])
             a = np.einsum("wao,wo->wa", M, z)
-            noise = self.record.replay_action_noise
-            if noise:  # the trainer's rollouts also carried action noise
-                a = a + noise * np.stack([self.rng(j).standard_normal(self.act_dim) for j in js])
-            return a
-        pol = self.record.expert if self.level == "expert" else self.record.medium
-        noise = np.stack([self.rng(j).standard_normal(self.act_dim) for j in js])
-        return pol(obs) + ACTION_NOISE * noise
+            noise = self.record.replay_action_noise  # the trainer's rollouts' action noise, if any
+        else:
+            pol = self.record.expert if self.level == "expert" else self.record.medium
+            a, noise = pol(obs), ACTION_NOISE
+        if noise:
+            a = a + noise * np.stack([self.rng(j).standard_normal(self.act_dim) for j in js])
+        return a
 
 
 @dataclass
