@@ -237,3 +237,13 @@ def test_select_policies_refines_between_evaluations(monkeypatch):
     assert sel["expert_iteration"] == 30
     # band: 416.7 +/- 41.7 -> [375, 458]; 11: 360, 12: 420
     assert sel["medium_iteration"] == 12 and sel["medium_return"] == 420
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(action_noise=-0.1), r"action_noise must be a finite std >= 0, got -0\.1"),
+    (dict(action_noise=float("nan")), r"action_noise must be a finite std >= 0, got nan"),
+    (dict(top_directions=3), r"top_directions must be in \[1, n_directions=2\], got 3"),
+])
+def test_bad_config_is_named(kw, match):
+    with pytest.raises(ValueError, match=match):
+        train_ars(_tiny_cfg(**kw), log=lambda *_: None)

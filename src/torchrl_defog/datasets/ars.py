@@ -147,6 +147,11 @@ def train_ars(cfg: ARSConfig, log=print, checkpoint: str | Path | None = None,
             ``max_seconds``, ``target_return`` and ``checkpoint_every`` may differ from the
             checkpointed run; the continuation is identical to an uninterrupted run.
     """
+    if not (cfg.action_noise >= 0.0 and np.isfinite(cfg.action_noise)):
+        raise ValueError(f"ARSConfig.action_noise must be a finite std >= 0, got {cfg.action_noise!r}")
+    if not 1 <= cfg.top_directions <= cfg.n_directions:
+        raise ValueError(f"ARSConfig.top_directions must be in [1, n_directions={cfg.n_directions}], "
+                         f"got {cfg.top_directions!r}")
     entry = env_entry(cfg.env)
     env_id = entry.env_id
     envs = [make_env(env_id) for _ in range(max(cfg.n_envs, 2 * cfg.n_directions))]
