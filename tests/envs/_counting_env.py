@@ -1,7 +1,7 @@
 """A counting mock env for exact frame-drop tests.
 
-``observation`` is the step index within the episode (0 at reset), ``("nested", "neg")`` its
-negative, and the reward of step ``t`` (the step that leads to observation ``t``) is ``t``. Each
+``observation`` is the step index within the episode (0 at reset; float32 unless ``dtype``),
+``("nested", "neg")`` its negative, and the reward of step ``t`` (the step that leads to observation ``t``) is ``t``. Each
 sub-env ends its episodes after its own length, so batched rollouts see partial resets.
 """
 from __future__ import annotations
@@ -17,14 +17,15 @@ from torchrl.envs import EnvBase
 class CountingEnv(EnvBase):
     """Counting env with batch size ``batch_size`` and per-sub-env episode ``lengths``."""
 
-    def __init__(self, lengths: Union[int, Sequence[int]] = 1000, batch_size=(), device="cpu"):
+    def __init__(self, lengths: Union[int, Sequence[int]] = 1000, batch_size=(), device="cpu", dtype=torch.float32):
         super().__init__(batch_size=torch.Size(batch_size), device=device)
         bs = self.batch_size
         self.lengths = torch.as_tensor(lengths, dtype=torch.int64, device=device).expand(bs).clone()
         self.count = torch.zeros(bs, dtype=torch.int64, device=device)
+        self.dtype = dtype
         scalar = (*bs, 1)
         self.observation_spec = Composite(
-            observation=Unbounded(shape=scalar, dtype=torch.float32),
+            observation=Unbounded(shape=scalar, dtype=dtype),
             nested=Composite(neg=Unbounded(shape=scalar, dtype=torch.float32), shape=bs),
             shape=bs,
         )
@@ -38,12 +39,12 @@ class CountingEnv(EnvBase):
         )
 
     def _obs(self) -> TensorDict:
-        obs = self.count.to(torch.float32).unsqueeze(-1)
+        obs = self.count.to(self.dtype).unsqueeze(-1)
         done = (self.count >= self.lengths).unsqueeze(-1)
         return TensorDict(
             {
                 "observation": obs,
-                "nested": TensorDict({"neg": -obs}, batch_size=self.batch_size),
+                "nested": TensorDict({"neg": -obs.float()}, batch_size=self.batch_size),
                 "done": done,
                 "terminated": done.clone(),
                 "truncated": torch.zeros_like(done),

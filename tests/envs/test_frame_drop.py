@@ -4,6 +4,7 @@ from __future__ import annotations
 import copy
 import doctest
 import functools
+import io
 import pickle
 
 import pytest
@@ -19,6 +20,7 @@ from torchrl.envs import (
     TransformedEnv,
     check_env_specs,
 )
+from torchrl.data import Categorical, Composite
 from torchrl.envs.utils import step_mdp
 
 from torchrl_defog import BernoulliDrop, FrameDropTransform, MarkovDrop
@@ -222,14 +224,16 @@ def test_stream_ids_make_episodes_independent_of_batching():
 def test_python_and_tensor_draws_agree():
     # batches of <= 8 draw in plain Python, larger ones with counter_uniform: same values
     for n in (1, 3, 9):
-        t = FrameDropTransform(0.5, seed=-123456789, stream_ids=list(range(50, 50 + n)))
+        t = FrameDropTransform(process=MarkovDrop(0.3, 0.8), seed=-123456789, stream_ids=list(range(50, 50 + n)))
         t._set_batch_shape(torch.Size([n]))
         tables = t._tables(torch.device("cpu"))
         counter = torch.arange(n, dtype=torch.int64).mul(977).add(3 << 32).unsqueeze(-1)
-        prev = torch.zeros(n, 1, dtype=torch.bool)
-        py, *_ = t._draw_python(tables, counter, prev, torch.zeros(n, 1, dtype=torch.int64))
+        span = torch.arange(n, dtype=torch.int64).remainder(3).unsqueeze(-1)  # previous frame dropped iff > 0
+        py, py_span, *_ = t._draw_python(tables, counter, span)
         u = counter_uniform(t._seed_signed, tables["t_streams"], counter)
-        assert torch.equal(py, u < 0.5)
+        expected = u < torch.where(span > 0, torch.tensor(0.8), torch.tensor(0.3))
+        assert torch.equal(py, expected)
+        assert torch.equal(py_span, torch.where(expected, span + 1, 0))
 
 
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
@@ -331,8 +335,13 @@ def test_check_env_specs_single_batched_compose():
     assert env.full_observation_spec["drop_span"].dtype == torch.int64
     assert env.full_observation_spec["drop_span"].shape == (2, 1)
     assert env.full_observation_spec["frame_dropped"].dtype == torch.bool
-    for key in ["drop_span", "frame_dropped", "observation", "_frame_drop_counter"]:
+    # the step inputs are private; the public entries are outputs only (later transforms may
+    # rewrite or reshape them)
+    for key in ["_frame_drop_counter", "_frame_drop_span", "_frame_drop_held_observation",
+                "_frame_drop_held_return_to_go", "_frame_drop_true_return_to_go"]:
         assert key in env.full_state_spec.keys()
+    for key in ["drop_span", "frame_dropped", "observation"]:
+        assert key not in env.full_state_spec.keys()
 
 
 # -- return-to-go ----------------------------------------------------------------------------
@@ -505,3 +514,87 @@ def test_property_matches_reference(p_kd, p_dd, seed, lengths):
     dropped = as_time_major(data, ("next", "frame_dropped"))
     for i, length in enumerate(lengths):
         assert dropped[i] == reference_episodes(seed, i, length, 12, p_kd, p_dd)
+
+
+# -- state_dict, batched-worker seeding, reset keys -----------------------------------------
+def test_state_dict_restores_streams_in_a_fresh_env():
+    # stop a rollout half-way, restore into a fresh env: identical drops from there on, across
+    # the next resets too (the episode count is part of the saved state)
+    env = counting([4, 6], [2], drop_rate=0.5, seed=3)
+    first = rollout(env, 9)
+    state = env.state_dict()
+    count = env.base_env.count.clone()
+    td = step_mdp(first[..., -1])
+
+    def resume(e):
+        return e.rollout(15, zero_policy, tensordict=td.clone(), auto_reset=False, break_when_any_done=False)
+
+    expected = resume(env)
+    fresh = counting([4, 6], [2], drop_rate=0.5, seed=99)
+    fresh.base_env.count.copy_(count)  # the mock env's own state
+    assert not torch.equal(resume(fresh)["next", "frame_dropped"], expected["next", "frame_dropped"])
+    fresh = counting([4, 6], [2], drop_rate=0.5, seed=99)
+    fresh.base_env.count.copy_(count)
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    buf.seek(0)
+    fresh.load_state_dict(torch.load(buf, weights_only=True))  # plain data: no code on load
+    assert fresh.transform.seed == 3
+    again = resume(fresh)
+    assert expected["next", "done"].any()  # the continuation crosses episode boundaries
+    for key in [("next", "frame_dropped"), ("next", "drop_span"), ("next", "observation")]:
+        assert torch.equal(again[key], expected[key])
+
+
+def test_state_dict_errors():
+    t = FrameDropTransform(0.5, seed=1)
+    with pytest.raises(ValueError, match="extra state"):
+        t.set_extra_state({"seed": 1})
+    env = counting([4, 6], [2], seed=0)
+    rollout(env, 3)
+    state = env.transform.get_extra_state()
+    other = counting([4, 6, 8], [3], seed=0)
+    with pytest.raises(ValueError, match=r"episode_index has shape \(2,\).*batch_size \(3,\)"):
+        other.transform.set_extra_state(state)
+
+
+def _same_seed_worker():
+    return TransformedEnv(CountingEnv(50), FrameDropTransform(0.5, in_keys=HELD, seed=0))
+
+
+def test_parallel_workers_with_one_seed_drop_in_lockstep_unless_seeded():
+    # the pitfall documented under "Batched envs": copies built from the same arguments draw the
+    # same stream; env.set_seed on the batched env gives each worker its own
+    env = ParallelEnv(2, _same_seed_worker, mp_start_method="fork")
+    try:
+        d = as_time_major(rollout(env, 30), ("next", "frame_dropped"))
+        assert d[0] == d[1]
+        env.set_seed(0)
+        d = as_time_major(rollout(env, 30), ("next", "frame_dropped"))
+        assert d[0] != d[1]
+    finally:
+        env.close()
+
+
+class _NestedDoneEnv(CountingEnv):
+    """A counting env with a second, nested done signal (two reset keys)."""
+
+    def __init__(self):
+        super().__init__(10)
+        scalar = (1,)
+        flags = {k: Categorical(2, shape=scalar, dtype=torch.bool) for k in ("done", "terminated")}
+        self.full_done_spec["agents"] = Composite(**flags, shape=())
+
+    def _obs(self):
+        out = super()._obs()
+        out["agents"] = out.select("done", "terminated").clone()
+        return out
+
+
+def test_several_reset_keys_refused_at_attach():
+    base_env = _NestedDoneEnv()
+    assert len(base_env.reset_keys) == 2
+    with pytest.raises(RuntimeError, match=r"single reset key.*'_reset'.*agents"):
+        TransformedEnv(base_env, FrameDropTransform(0.5, seed=0))
+    with pytest.raises(RuntimeError, match="single reset key"):
+        TransformedEnv(base_env, Compose(StepCounter(), FrameDropTransform(0.5, seed=0)))

@@ -104,3 +104,23 @@ def test_bad_input(kw, match):
     env = args.pop("env", "hopper")
     with pytest.raises(ValueError, match=match):
         evaluate_drop_rates(obs_policy, env, **args)
+
+
+def test_eval_env_sub_envs_draw_their_own_streams():
+    # the eval env batches many episodes of one rate: they must not drop in lockstep (the
+    # authors' shared-draw defect, and the pitfall of same-seed copies in batched workers)
+    from torchrl_defog.eval.sweep import make_eval_env
+
+    env = make_eval_env("Hopper-v5", [0, 1, 2, 3], processes=[BernoulliDrop(0.5)] * 4,
+                        stream_ids=[10, 11, 12, 13], target_return=3600.0, seed=0, max_steps=40)
+    try:
+        td = env.reset()
+        rows = []
+        for _ in range(30):
+            td["action"] = torch.zeros(4, 3)
+            out, td = env.step_and_maybe_reset(td)
+            rows.append(out["next", "frame_dropped"].reshape(4))
+        pattern = torch.stack(rows, 1).tolist()
+        assert len({tuple(p) for p in pattern}) == 4
+    finally:
+        env.close()

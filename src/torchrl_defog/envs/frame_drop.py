@@ -22,6 +22,11 @@ _PY_DRAW_MAX = 8
 # per-episode draw counters start at episode_index << 32 (default streams)
 _EPISODE_SHIFT = 32
 _INV_2_24 = 1.0 / (1 << 24)
+# private state entries (registered in the state spec, carried by step_mdp and batched envs)
+_COUNTER_KEY = "_frame_drop_counter"
+_SPAN_KEY = "_frame_drop_span"
+_HELD_PREFIX = "_frame_drop_held_"
+_TRUE_PREFIX = "_frame_drop_true_"
 
 
 def _to_float32(p: float) -> float:
@@ -93,8 +98,19 @@ class FrameDropTransform(Transform):
 
         ``env.set_seed(s)`` (which TorchRL does not forward to transforms; this transform hooks
         the ``TransformedEnv`` it is attached to) re-seeds the streams and the episode count.
-        Within :class:`~torchrl.envs.ParallelEnv` / :class:`~torchrl.envs.SerialEnv` each
-        worker holds its own copy and receives its own seed, so workers draw different streams.
+        ``state_dict()`` / ``load_state_dict()`` (of the transform or of the env) save and restore
+        the seed, the stream ids and the episode count, so a restored env continues the same
+        streams (the draw counter of a running episode travels in the env's data).
+
+        Batched envs: placed *outside* a batched env (``TransformedEnv(ParallelEnv(...), t)``),
+        one transform draws an independent stream per sub-env. Placed *inside* the workers
+        (``ParallelEnv(n, lambda: TransformedEnv(base, FrameDropTransform(p, seed=0)))``), every
+        worker builds its own copy from the same arguments: with the same ``seed`` and default
+        streams **all workers draw the same stream and drop in lockstep**. Call
+        ``env.set_seed(s)`` on the batched env (TorchRL gives each worker its own seed, and this
+        transform follows it), or give each worker its own ``seed`` / ``stream_ids`` (e.g.
+        through ``create_env_kwargs``). ``seed=None`` draws a fresh seed per copy (independent
+        but not reproducible).
 
     Return-to-go:
         The return-to-go an agent sees under frame dropping is the one of the last delivered
@@ -104,15 +120,32 @@ class FrameDropTransform(Transform):
         value from the current one, so the held (stale) value must not feed it: for every held
         entry that the env below reads as a step input (its state spec, as ``return_to_go``
         here), this transform keeps the true latest value in the state (under a private
-        ``"_frame_drop_true_<key>"`` entry) and restores it before the inner step. Everything
-        before it in the chain (and the base env) sees true values; only what comes after (the
-        policy) sees held ones. The true ``reward`` is never modified.
+        ``"_frame_drop_true_<key>"`` entry) and restores it before the inner step. The true
+        ``reward`` is never modified.
+
+    What each side of the chain sees:
+        - *After it* (later transforms, the policy): the held values under ``in_keys``. A dropped
+          step repeats exactly what this transform emitted at the last delivered frame, kept in
+          a private ``"_frame_drop_held_<key>"`` state entry, so later transforms may rewrite or
+          reshape the public entries (``ObservationNorm``, in-place ``CatFrames``,
+          ``UnsqueezeTransform``, ...): they process a held frame as they would a delivered one,
+          never twice, and their specs stay right. The state spec holds only the private entries
+          (draw counter, drop span, held values, true values); ``drop_span_key`` and
+          ``dropped_key`` are outputs.
+        - *Before it* (earlier transforms, the base env): entries of ``in_keys`` that the env
+          below declares as step inputs (in its state spec, as ``TargetReturn`` and
+          ``StepCounter`` declare theirs) are restored to their true value before the inner
+          step. Any other root entry of the step input is, as in any TorchRL chain, what the
+          whole chain emitted at the previous step: a transform before this one that reads the
+          root ``observation`` in its ``_step`` without declaring it in its state spec sees the
+          held (and post-processed) one. The new values a step produces reach this transform
+          true, whatever it held before.
 
     Performance:
         Batches of up to 8 sub-envs on CPU draw in plain Python (same values as
         ``counter_uniform``), larger or accelerator batches with vectorised tensor ops; either way
-        no per-step spec lookup or device sync. The held entries themselves are registered in
-        the state spec, so a :class:`~torchrl.envs.ParallelEnv` with the transform inside its
+        no per-step spec lookup or device sync. The private held entries are registered in the
+        state spec, so a :class:`~torchrl.envs.ParallelEnv` with the transform inside its
         workers copies them to the workers at each step (one extra copy of the observation).
 
     Examples:
@@ -141,6 +174,14 @@ class FrameDropTransform(Transform):
         >>> last_delivered = torch.arange(1, 11) - data["next", "drop_span"].squeeze(-1)
         >>> torch.allclose(data["next", "return_to_go"].squeeze(-1), true_rtg[last_delivered])
         True
+        >>> # transforms after it process a held frame once, as they would a delivered one
+        >>> from torchrl.envs import ObservationNorm
+        >>> env = TransformedEnv(GymEnv("Pendulum-v1"), Compose(
+        ...     FrameDropTransform(0.5, seed=0), ObservationNorm(loc=1.0, scale=2.0, in_keys=["observation"])))
+        >>> data = env.rollout(8)
+        >>> dropped = data["next", "frame_dropped"].squeeze(-1)
+        >>> bool(dropped.any()), bool((data["next", "observation"][dropped] == data["observation"][dropped]).all())
+        (True, True)
     """
 
     def __init__(
@@ -173,7 +214,7 @@ class FrameDropTransform(Transform):
         self._p_kd = [_to_float32(float(p.drop_probability(torch.zeros((), dtype=torch.bool)))) for p in self.processes]
         self._p_dd = [_to_float32(float(p.drop_probability(torch.ones((), dtype=torch.bool)))) for p in self.processes]
         self.__dict__["_pairs"] = None
-        self._counter_key = "_frame_drop_counter"
+        self._counter_key = _COUNTER_KEY
         self._batch_shape: Optional[torch.Size] = None
         self.stream_ids = stream_ids
         self.reseed(secrets.randbits(62) if seed is None else seed)
@@ -287,15 +328,22 @@ class FrameDropTransform(Transform):
 
     # -- specs ------------------------------------------------------------------------------
     def _layout(self) -> list:
-        """``[(key, true_key or None)]``: a private true copy is kept for the held entries that
-        the env below this transform reads as step inputs (its state spec, e.g. the
-        ``return_to_go`` of a ``TargetReturn``), so that they can be restored before its step."""
+        """``[(key, held_key, true_key or None)]`` for every entry of ``in_keys``.
+
+        ``held_key`` (``"_frame_drop_held_<key>"``) keeps what this transform emitted at the last
+        delivered frame, whatever later transforms do with ``key``. ``true_key``
+        (``"_frame_drop_true_<key>"``) keeps the true latest value of the held entries that the
+        env below reads as step inputs (its state spec, e.g. the ``return_to_go`` of a
+        ``TargetReturn``), so that they can be restored before its step."""
         pairs = self.__dict__.get("_pairs")
         if pairs is None:
             parent = self.parent
             state_spec = parent.full_state_spec if parent is not None else None
             inputs = set(state_spec.keys(True, True)) if state_spec is not None else set()
-            pairs = [(key, ("_frame_drop_true_" + _flat_key(key)) if key in inputs else None) for key in self.in_keys]
+            pairs = [
+                (key, _HELD_PREFIX + _flat_key(key), (_TRUE_PREFIX + _flat_key(key)) if key in inputs else None)
+                for key in self.in_keys
+            ]
             self.__dict__["_pairs"] = pairs
         return pairs
 
@@ -314,19 +362,21 @@ class FrameDropTransform(Transform):
             span_spec = Unbounded(shape=scalar, dtype=torch.int64, device=device)
         else:
             span_spec = Bounded(0, self.max_drop_span, shape=scalar, dtype=torch.int64, device=device)
+        # private state: what the next step reads. The public entries (in_keys, drop span,
+        # dropped flag) are outputs only, so later transforms may rewrite or reshape them freely.
+        state = {
+            _COUNTER_KEY: Unbounded(shape=scalar, dtype=torch.int64, device=device),
+            _SPAN_KEY: span_spec.clone(),
+        }
+        for key, held_key, true_key in self._layout():
+            state[held_key] = observation_spec[key].clone()
+            if true_key is not None:
+                state[true_key] = observation_spec[key].clone()
         added = {
             self.drop_span_key: span_spec,
             self.dropped_key: Categorical(2, shape=scalar, dtype=torch.bool, device=device),
-            self._counter_key: Unbounded(shape=scalar, dtype=torch.int64, device=device),
+            **state,
         }
-        for key, true_key in self._layout():
-            if true_key is not None:
-                added[true_key] = observation_spec[key].clone()
-        # the held values (the in_keys themselves) and the added entries are step inputs too,
-        # so that step_mdp and batched envs carry them (as TargetReturn does)
-        state = dict(added)
-        for key in self.in_keys:
-            state[key] = observation_spec[key].clone()
         return added, state
 
     def _check_in_keys(self, observation_spec: Composite) -> None:
@@ -369,9 +419,55 @@ class FrameDropTransform(Transform):
                 # streams follow env.set_seed
                 env.__dict__["set_seed"] = _DropSeedHook(env)
             # fail at attach time on keys / sizes the env does not have (specs are otherwise lazy)
-            obs_spec = self.parent.full_observation_spec
+            parent = self.parent
+            self._check_reset_keys(parent.reset_keys)
+            obs_spec = parent.full_observation_spec
             self._check_in_keys(obs_spec)
             self._set_batch_shape(torch.Size(obs_spec.shape))
+
+    @staticmethod
+    def _check_reset_keys(reset_keys) -> None:
+        if len(reset_keys) != 1:
+            raise RuntimeError(
+                "FrameDropTransform supports envs with a single reset key (one done signal per "
+                f"sub-env), but the env it is attached to has reset keys {list(reset_keys)}; "
+                "multi-agent / nested-done envs are not supported"
+            )
+
+    # -- state_dict ---------------------------------------------------------------------------
+    def get_extra_state(self) -> dict:
+        """The drop streams' state, saved by ``state_dict()`` (plain data and tensors only).
+
+        The seed, the explicit stream ids and the per-sub-env episode count (which sets the
+        draw counter of the next episode with default streams). The per-step draw counter of a
+        running episode lives in the env's data (``"_frame_drop_counter"``), next to the held
+        frames, as any TorchRL env state does.
+        """
+        episodes = self._episode_index
+        return {
+            "seed": int(self.seed),
+            "stream_ids": None if self._stream_ids is None else list(self._stream_ids),
+            "episode_index": None if episodes is None else episodes.detach().cpu().clone(),
+        }
+
+    def set_extra_state(self, state: dict) -> None:
+        """Restore what :meth:`get_extra_state` saved (``load_state_dict`` calls it)."""
+        if not isinstance(state, dict) or not {"seed", "stream_ids", "episode_index"} <= set(state):
+            raise ValueError(
+                "FrameDropTransform.load_state_dict: expected the extra state saved by "
+                f"FrameDropTransform.state_dict() (keys seed, stream_ids, episode_index), got {state!r}"
+            )
+        self.reseed(state["seed"])
+        self.stream_ids = state["stream_ids"]
+        episodes = state["episode_index"]
+        if episodes is not None:
+            episodes = torch.as_tensor(episodes, dtype=torch.int64)
+            if self._batch_shape is not None and episodes.shape != self._batch_shape:
+                raise ValueError(
+                    f"FrameDropTransform.load_state_dict: episode_index has shape "
+                    f"{tuple(episodes.shape)} but the env has batch_size {tuple(self._batch_shape)}"
+                )
+            self._episode_index = episodes.clone()
 
     # -- reset ------------------------------------------------------------------------------
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
@@ -404,19 +500,23 @@ class FrameDropTransform(Transform):
                 return fresh
             return torch.where(reset_.reshape(reset_.shape + (1,) * (fresh.ndim - reset_.ndim)), fresh, old)
 
-        for key, true_key in self._layout():
+        for key, held_key, true_key in self._layout():
             value = tensordict_reset.get(key, None)
             if value is None:
                 raise KeyError(
                     f"FrameDropTransform: in_key {key!r} is missing from the reset output "
                     f"(keys: {list(tensordict_reset.keys(True, True))})"
                 )
+            held = keep_or(held_key, value)
+            tensordict_reset.set(held_key, held)
+            if not full:  # sub-envs that are not reset keep what they emitted
+                tensordict_reset.set(key, held)
             if true_key is not None:
                 tensordict_reset.set(true_key, keep_or(true_key, value))
-            if not full:
-                tensordict_reset.set(key, keep_or(key, value))
-        tensordict_reset.set(self.drop_span_key, keep_or(self.drop_span_key, torch.zeros(scalar, dtype=torch.int64, device=device)))
-        tensordict_reset.set(self.dropped_key, keep_or(self.dropped_key, torch.zeros(scalar, dtype=torch.bool, device=device)))
+        span = keep_or(_SPAN_KEY, torch.zeros(scalar, dtype=torch.int64, device=device))
+        tensordict_reset.set(_SPAN_KEY, span)
+        tensordict_reset.set(self.drop_span_key, span.clone())
+        tensordict_reset.set(self.dropped_key, span > 0)
         tensordict_reset.set(self._counter_key, keep_or(self._counter_key, base.reshape(scalar)))
         return tensordict_reset
 
@@ -424,10 +524,7 @@ class FrameDropTransform(Transform):
         reset_key = self.__dict__.get("_reset_key")
         if reset_key is None:
             reset_keys = self.parent.reset_keys if self.parent is not None else ["_reset"]
-            if len(reset_keys) != 1:
-                raise RuntimeError(
-                    f"FrameDropTransform supports envs with a single reset key, got {reset_keys}"
-                )
+            self._check_reset_keys(reset_keys)
             reset_key = self.__dict__["_reset_key"] = reset_keys[0]
         reset = tensordict.get(reset_key, None)
         if reset is None:
@@ -441,73 +538,69 @@ class FrameDropTransform(Transform):
 
     # -- step ---------------------------------------------------------------------------------
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
-        # Before the inner step, swap the held value (what the policy saw) and the true value:
-        # the base env and the transforms before this one (e.g. TargetReturn, which computes the
-        # next return-to-go from the current one) read the true value, and _step finds the held
-        # one under the private key. ``tensordict`` is the structural copy made by ``inv``
-        # (``clone(recurse=False)``, nested levels included), so the caller's data is untouched.
-        for key, true_key in self._layout():
-            if true_key is None:
-                continue
-            true = tensordict.get(true_key, None)
-            if true is None:
-                continue
-            held = tensordict.get(key, None)
-            tensordict.set(key, true)
-            if held is not None:
-                tensordict.set(true_key, held)
+        # Before the inner step, restore the true value of the held entries that the env below
+        # reads as step inputs (e.g. TargetReturn computes the next return-to-go from the current
+        # one). ``tensordict`` is the structural copy made by ``inv`` (``clone(recurse=False)``,
+        # nested levels included), so the caller's data (what the policy saw) is untouched.
+        for key, _, true_key in self._layout():
+            if true_key is not None:
+                true = tensordict.get(true_key, None)
+                if true is not None:
+                    tensordict.set(key, true)
         return tensordict
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        layout = self._layout()
         counter = tensordict.get(self._counter_key, None)
-        prev = tensordict.get(self.dropped_key, None)
-        span = tensordict.get(self.drop_span_key, None)
-        if counter is None or prev is None or span is None:
+        span = tensordict.get(_SPAN_KEY, None)
+        held_values = [tensordict.get(held_key, None) for _, held_key, _ in layout]
+        if counter is None or span is None or any(h is None for h in held_values):
             raise KeyError(
                 "FrameDropTransform: the step input lacks its state entries "
-                f"({self._counter_key!r}, {self.dropped_key!r}, {self.drop_span_key!r}); "
+                f"({[self._counter_key, _SPAN_KEY, *(h for _, h, _ in layout)]}); "
                 "step from the output of env.reset() (or step_mdp of a previous step)"
             )
         tables = self._tables(counter.device)
         if tables["python"]:
-            dropped, new_span, new_counter, any_dropped = self._draw_python(tables, counter, prev, span)
+            dropped, new_span, new_counter, any_dropped = self._draw_python(tables, counter, span)
         else:
             u = counter_uniform(self._seed_signed, tables["t_streams"], counter)
-            dropped = u < torch.where(prev, tables["t_p_dd"], tables["t_p_kd"])
+            dropped = u < torch.where(span > 0, tables["t_p_dd"], tables["t_p_kd"])
             new_span = torch.where(dropped, span + 1, torch.zeros_like(span))
             if self.max_drop_span is not None:
                 new_span = new_span.clamp_max(self.max_drop_span)
             new_counter = counter + 1
             any_dropped = None  # unknown without a device sync; use torch.where
-        for key, true_key in self._layout():
+        for (key, held_key, true_key), held in zip(layout, held_values):
             fresh = next_tensordict.get(key)
             if true_key is not None:
                 next_tensordict.set(true_key, fresh)
             if any_dropped is False:
-                continue
-            held = tensordict.get(key) if true_key is None else tensordict.get(true_key, None)
-            if held is None:  # no swap happened (step input built by hand)
-                held = tensordict.get(key)
-            if any_dropped and tables["n"] == 1:
-                next_tensordict.set(key, held.clone())
+                out = fresh
+            elif any_dropped and tables["n"] == 1:
+                out = held.clone()
             else:
                 mask = dropped.reshape(dropped.shape + (1,) * (fresh.ndim - dropped.ndim))
-                next_tensordict.set(key, torch.where(mask, held, fresh))
-        next_tensordict.set(self.drop_span_key, new_span)
+                out = torch.where(mask, held, fresh)
+            next_tensordict.set(key, out)
+            next_tensordict.set(held_key, out)
+        next_tensordict.set(_SPAN_KEY, new_span)
+        next_tensordict.set(self.drop_span_key, new_span.clone())
         next_tensordict.set(self.dropped_key, dropped)
         next_tensordict.set(self._counter_key, new_counter)
         return next_tensordict
 
-    def _draw_python(self, tables: dict, counter: torch.Tensor, prev: torch.Tensor, span: torch.Tensor):
-        # same values as counter_uniform, in plain Python: small batches pay far less overhead
+    def _draw_python(self, tables: dict, counter: torch.Tensor, span: torch.Tensor):
+        # same values as counter_uniform, in plain Python: small batches pay far less overhead.
+        # The previous frame was dropped iff its span is > 0.
         max_span = self.max_drop_span
-        shape, device = prev.shape, prev.device
+        shape, device = span.shape, span.device
         if tables["n"] == 1:
-            c = counter.item()
+            c, k_prev = counter.item(), span.item()
             drop = (splitmix64_int(tables["stream_hash"][0] ^ (c & _MASK64)) >> 40) * _INV_2_24 < (
-                tables["p_dd"][0] if prev.item() else tables["p_kd"][0]
+                tables["p_dd"][0] if k_prev > 0 else tables["p_kd"][0]
             )
-            k = span.item() + 1 if drop else 0
+            k = k_prev + 1 if drop else 0
             if max_span is not None and k > max_span:
                 k = max_span
             return (
@@ -517,11 +610,11 @@ class FrameDropTransform(Transform):
                 drop,
             )
         dropped, spans = [], []
-        for h, c, d, k, pkd, pdd in zip(
-            tables["stream_hash"], counter.flatten().tolist(), prev.flatten().tolist(), span.flatten().tolist(),
+        for h, c, k, pkd, pdd in zip(
+            tables["stream_hash"], counter.flatten().tolist(), span.flatten().tolist(),
             tables["p_kd"], tables["p_dd"],
         ):
-            drop = (splitmix64_int(h ^ (c & _MASK64)) >> 40) * _INV_2_24 < (pdd if d else pkd)
+            drop = (splitmix64_int(h ^ (c & _MASK64)) >> 40) * _INV_2_24 < (pdd if k > 0 else pkd)
             dropped.append(drop)
             spans.append((k + 1 if max_span is None or k < max_span else max_span) if drop else 0)
         return (
