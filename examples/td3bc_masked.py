@@ -2,11 +2,11 @@
 
 The paper asks whether train-time frame dropping alone (without a Decision Transformer and its
 drop-span embedding) makes an offline agent robust: it trains TD3+BC (Fujimoto & Gu, 2021) on
-a dataset masked at 50%. Here the same replay buffer that feeds DeFog
-(:func:`torchrl_defog.data.make_defog_buffer`) feeds TorchRL's stock ``TD3BCLoss``.
+a dataset masked at 50%. Here the same train-time dropping that feeds DeFog feeds TorchRL's
+stock ``TD3BCLoss``, through :func:`torchrl_defog.data.make_transition_buffer`.
 
-What the agent sees. TD3+BC learns from transitions, so the buffer serves windows of one step
-(``context_len=1``, squeezed to a batch of transitions) with ``drop_next=True``:
+What the agent sees. TD3+BC learns from transitions, so the buffer serves single transitions
+(one-step windows of the DeFog buffer with ``drop_next=True``, as a ``[B]`` batch):
 
 - ``observation``: the frame the agent has at step t, i.e. the last delivered one
   (stored at ``t - drop_span[t]``);
@@ -43,7 +43,7 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import SoftUpdate
 
-from torchrl_defog.data import make_defog_buffer
+from torchrl_defog.data import make_transition_buffer
 from torchrl_defog.trainers.td3bc import make_td3bc_actor, make_td3bc_critic, make_td3bc_loss
 
 
@@ -145,20 +145,18 @@ def main(args: Args) -> dict:
     if args.threads > 0:
         torch.set_num_threads(args.threads)
 
-    # -- data: the DeFog buffer, one-step windows, next frame as the agent sees it ---------
+    # -- data: frame-dropped transitions, next frame as the agent sees it ------------------
     if args.dataset == "synthetic":
         data = synthetic_dataset(args.synthetic_size, seed=args.seed)
     else:
         from torchrl_defog.data import load_dataset
 
         data = load_dataset(args.dataset)
-    rb = make_defog_buffer(
+    rb = make_transition_buffer(
         data,
-        context_len=1,
         batch_size=args.batch_size,
         drop_rate=args.drop_rate,
         update_interval=args.update_interval,
-        drop_next=True,
         seed=args.seed,
     )
     obs, act = data["observation"], data["action"]
@@ -183,7 +181,7 @@ def main(args: Args) -> dict:
     t0 = time.perf_counter()
     log = {}
     for step in range(1, args.steps + 1):
-        batch = rb.sample().squeeze(1)  # [B, 1] windows -> [B] transitions
+        batch = rb.sample()  # [B] transitions, both ends as the agent sees them
         loss_q, _ = loss_fn.qvalue_loss(batch)
         critic_opt.zero_grad()
         loss_q.backward()

@@ -18,6 +18,7 @@ _EXPORTS = {
     "FrameDropTransform": ".envs",
     "FrameDropSampler": ".data",
     "make_defog_buffer": ".data",
+    "make_transition_buffer": ".data",
     "DropSpanDecisionTransformer": ".modules",
     "DeFogActor": ".modules",
     "OnlineDeFogActor": ".modules",

@@ -1,6 +1,7 @@
 """make_defog_buffer: a TorchRL replay buffer that serves frame-dropped context windows."""
 from __future__ import annotations
 
+import warnings
 from typing import Optional, Sequence
 
 from tensordict import TensorDictBase
@@ -13,7 +14,7 @@ from .sampler import MASK_KEY, FrameDropSampler
 from .storage import FrameDropStorage
 from .trajectories import DONE_KEYS, TrajectoryIndex, add_trajectory_keys, check_flat_data
 
-__all__ = ["make_defog_buffer"]
+__all__ = ["make_defog_buffer", "make_transition_buffer"]
 
 
 def make_defog_buffer(
@@ -37,6 +38,7 @@ def make_defog_buffer(
     mask_key: NestedKey = MASK_KEY,
     transform=None,
     prefetch: Optional[int] = None,
+    _transitions: bool = False,
 ) -> TensorDictReplayBuffer:
     """Build a replay buffer of frame-dropped ``[batch_size, context_len]`` windows over ``data``.
 
@@ -100,6 +102,14 @@ def make_defog_buffer(
         0.9
     """
     check_flat_data(data)
+    if context_len == 1 and not drop_next and not _transitions and (drop_rate or process is not None):
+        warnings.warn(
+            "make_defog_buffer(context_len=1, drop_next=False): one-step windows whose "
+            "'observation' is the held frame but whose ('next', 'observation') is the true next "
+            "frame. For a transition loss (IQL, CQL, TD3+BC) use make_transition_buffer(...) "
+            "(or drop_next=True), which gives both ends of a transition as the agent sees them.",
+            stacklevel=2,
+        )
     sampler = FrameDropSampler(
         context_len,
         drop_rate=drop_rate,
@@ -111,6 +121,7 @@ def make_defog_buffer(
         end_keys=end_keys,
         mask_key=mask_key,
         seed=seed,
+        transitions=_transitions,
     )
     index = TrajectoryIndex.from_data(data, traj_key, end_keys)
     data = add_trajectory_keys(data, traj_key=traj_key, end_keys=end_keys, index=index)
@@ -131,3 +142,59 @@ def make_defog_buffer(
         transform=transform,
         prefetch=prefetch,
     )
+
+
+def make_transition_buffer(data: TensorDictBase, *, batch_size: int, **kwargs) -> TensorDictReplayBuffer:
+    """A replay buffer of frame-dropped *transitions* ``[batch_size]`` for transition losses.
+
+    The agent-view transition of the paper's masked-data baselines (TD3+BC masked, Appendix
+    C.1), ready for TorchRL's ``TD3BCLoss``, ``IQLLoss``, ``CQLLoss``, ...: under one drop mask
+    over the dataset (trajectory starts kept, re-drawn every ``update_interval`` batches),
+
+    - ``"observation"`` is the frame the agent holds at step ``i`` (the one stored at
+      ``i - drop_span``), ``"drop_span"`` / ``"frame_dropped"`` its span and flag;
+    - ``("next", "observation")`` is the frame it holds at step ``i + 1``: the true next frame
+      when that one is delivered, else the held frame again (a trajectory's final next frame
+      counts as delivered), with ``("next", "drop_span")`` / ``("next", "frame_dropped")``;
+    - ``"action"``, ``("next", "reward")`` and the done flags are true.
+
+    So the ``"observation"`` of transition ``i + 1`` and the ``("next", "observation")`` of
+    transition ``i`` are the same frame, as in the lossy env. It is
+    :func:`make_defog_buffer` with ``context_len=1`` and ``drop_next=True``, sampling ``[B]``
+    transitions instead of ``[B, 1]`` windows. (Plain ``make_defog_buffer(context_len=1)``
+    keeps the true next frame: a stale observation paired with a true next one, which is not
+    what any agent sees; it warns.) Keyword arguments are those of :func:`make_defog_buffer`
+    (``drop_rate``, ``process``, ``update_interval``, ``seed``, ``placeholder``, ...) except
+    ``context_len``, ``drop_next`` and ``drop_action``, which are fixed.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_defog.data import make_transition_buffer
+        >>> n = 200
+        >>> data = TensorDict({
+        ...     "observation": torch.arange(n, dtype=torch.float32).unsqueeze(-1),
+        ...     "action": torch.zeros(n, 3),
+        ...     "episode": torch.arange(n) // 50,
+        ...     ("next", "observation"): torch.arange(1, n + 1, dtype=torch.float32).unsqueeze(-1),
+        ...     ("next", "reward"): torch.ones(n, 1),
+        ...     ("next", "done"): (torch.arange(n) % 50 == 49).unsqueeze(-1),
+        ... }, [n])
+        >>> rb = make_transition_buffer(data, batch_size=64, drop_rate=0.5, seed=0)
+        >>> batch = rb.sample()
+        >>> batch.shape, batch["observation"].shape, batch["next", "drop_span"].shape
+        (torch.Size([64]), torch.Size([64, 1]), torch.Size([64, 1]))
+        >>> # both ends are held frames: observation i - k, next observation i + 1 - k'
+        >>> i = batch["index"].unsqueeze(-1).float()
+        >>> bool((batch["observation"] == i - batch["drop_span"]).all())
+        True
+        >>> bool((batch["next", "observation"] == i + 1 - batch["next", "drop_span"]).all())
+        True
+    """
+    fixed = sorted({"context_len", "drop_next", "drop_action", "_transitions"} & set(kwargs))
+    if fixed:
+        raise TypeError(
+            f"make_transition_buffer: {fixed} cannot be set (transitions are one-step windows with "
+            "drop_next=True); use make_defog_buffer for other layouts"
+        )
+    return make_defog_buffer(data, context_len=1, batch_size=batch_size, drop_next=True, _transitions=True, **kwargs)

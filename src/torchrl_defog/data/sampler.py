@@ -86,7 +86,13 @@ class FrameDropSampler(Sampler):
             ``("collector", "mask")``, which TorchRL losses pick up with ``loss_mask_key="auto"``.
         seed (int, optional): seeds the sampler's own ``torch.Generator`` (windows, masks and
             placeholder noise all come from it; the global RNG is never touched after
-            construction). ``None`` draws a seed from the global torch RNG.
+            construction). ``None`` draws a seed from the global torch RNG. A generator given to
+            the replay buffer (``TensorDictReplayBuffer(..., generator=g)`` or
+            ``rb.set_rng(g)``, as TorchRL's samplers take it) replaces the sampler's own from
+            then on: ``g``'s state decides the windows and masks, and ``state_dict`` saves it.
+        transitions (bool): return ``[batch]`` transitions instead of ``[batch, 1]`` windows
+            (needs ``context_len=1``; the mask is then all true). For transition losses, see
+            :func:`~torchrl_defog.data.make_transition_buffer`.
 
     The batch size given to :meth:`sample` (and to the replay buffer) is the number of windows.
     The re-draw cadence counts batches *drawn*: with a prefetching buffer a batch handed out just
@@ -135,10 +141,16 @@ class FrameDropSampler(Sampler):
         end_keys: Sequence[NestedKey] = DONE_KEYS,
         mask_key: NestedKey = MASK_KEY,
         seed: Optional[int] = None,
+        transitions: bool = False,
     ):
         if isinstance(context_len, bool) or not isinstance(context_len, int) or context_len < 1:
             raise ValueError(f"context_len must be an integer >= 1, got {context_len!r}")
+        if transitions and context_len != 1:
+            raise ValueError(
+                f"transitions=True samples single transitions [batch]; it needs context_len=1, got {context_len!r}"
+            )
         self.context_len = context_len
+        self.transitions = bool(transitions)
         self.length_weighted = bool(length_weighted)
         self.traj_key = traj_key
         self.end_keys = tuple(end_keys)
@@ -159,6 +171,24 @@ class FrameDropSampler(Sampler):
         self._since_draw = 0  # batches sampled since the last draw
         self._num_batches = 0  # batches sampled in total
         self._force_redraw = False
+
+    @property
+    def _rng(self) -> torch.Generator:
+        # TorchRL's replay buffers hand their generator to the sampler as ``sampler._rng``
+        return self.generator
+
+    @_rng.setter
+    def _rng(self, generator: Optional[torch.Generator]) -> None:
+        if generator is None:  # the buffer has none (its default): keep the sampler's own
+            return
+        if not isinstance(generator, torch.Generator):
+            raise TypeError(f"the replay buffer's generator must be a torch.Generator, got {type(generator).__name__}")
+        if generator.device.type != "cpu":
+            raise ValueError(
+                f"FrameDropSampler draws on the CPU; got a generator on {generator.device} "
+                "(give the replay buffer a CPU torch.Generator)"
+            )
+        self.generator = generator
 
     # -- configuration between training stages ------------------------------------------
     def set_update_interval(self, update_interval: Optional[int]) -> None:
@@ -294,6 +324,8 @@ class FrameDropSampler(Sampler):
         if self._needs_draw():
             self.draw_mask()
         index, mask = self._windows(traj, int(batch_size))
+        if self.transitions:  # [B, 1] one-step windows as [B] transitions
+            index, mask = index[:, 0], mask[:, 0]
         span = self._span[index].masked_fill_(~mask, 0)
         self._since_draw += 1
         self._num_batches += 1

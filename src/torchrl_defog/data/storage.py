@@ -5,6 +5,7 @@ import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Optional, Sequence
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
@@ -38,6 +39,15 @@ class FrameDropWindow:
     sampler: "FrameDropSampler"
 
 
+def _integer_index(index):
+    """An integer-array index (numpy array or list of ints) as a tensor; anything else as is."""
+    if isinstance(index, np.ndarray) and index.dtype.kind in "iu":
+        return torch.from_numpy(index.astype(np.int64, copy=False))
+    if isinstance(index, list) and index and all(isinstance(i, (int, np.integer)) and not isinstance(i, bool) for i in index):
+        return torch.tensor(index, dtype=torch.int64)
+    return index
+
+
 class FrameDropStorage(TensorStorage):
     """A :class:`~torchrl.data.TensorStorage` over a flat dataset that serves frame-dropped reads.
 
@@ -50,9 +60,10 @@ class FrameDropStorage(TensorStorage):
     into the data, so that the replay buffer's transforms, which run before the sampler's info is
     written into the sample, already see them.
 
-    Other integer-tensor indices (``rb.storage[torch.tensor([...])]``) get the same dropped view
-    under the sampler's current mask, all steps valid; integers and slices (``storage[:]``) read
-    the raw dataset.
+    Other integer-array indices (a tensor, a numpy array or a list of ints:
+    ``rb.storage[torch.tensor([...])]`` and ``rb[torch.tensor([...])]``, which TorchRL passes on
+    as a numpy array) get the same dropped view under the sampler's current mask, all steps
+    valid; single integers, slices (``storage[:]``) and boolean masks read the raw dataset.
 
     Args:
         storage (TensorDictBase): the flat dataset ``[N]``.
@@ -161,6 +172,7 @@ class FrameDropStorage(TensorStorage):
     # -- reading -------------------------------------------------------------------------
     def get(self, index):
         pending, self._pending = self._pending, None
+        index = _integer_index(index)
         if not isinstance(index, torch.Tensor) or index.dtype == torch.bool:
             return super().get(index)
         if pending is not None and pending.index is index:

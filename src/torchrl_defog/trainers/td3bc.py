@@ -4,8 +4,8 @@
 The pieces are TorchRL's: a deterministic :class:`~torchrl.modules.Actor` and twin
 :class:`~torchrl.modules.ValueOperator` critics, :class:`~torchrl.objectives.TD3BCLoss` and
 :class:`~torchrl.objectives.SoftUpdate` target networks. The data is the DeFog replay buffer
-(:func:`~torchrl_defog.data.make_defog_buffer`) serving one-step windows (``context_len=1``) with
-``drop_next=True``, so both ends of a transition are what the agent holds under the same drop mask
+(:func:`~torchrl_defog.data.make_transition_buffer`: one-step windows with ``drop_next=True``,
+as ``[B]`` transitions), so both ends of a transition are what the agent holds under the same drop mask
 (for ``td3bc`` nothing is dropped). Training runs in :class:`~torchrl_defog.trainers.OfflineTrainer`
 with the usual hooks, so checkpoints, ``--resume`` and Ctrl-C behave as for DeFog.
 
@@ -164,7 +164,10 @@ def _model_kwargs(cfg, stats) -> dict:
 
 def to_transitions(batch: TensorDictBase) -> TensorDictBase:
     """``[B, 1]`` one-step windows of :func:`~torchrl_defog.data.make_defog_buffer` -> ``[B]``
-    transitions (an ``OfflineTrainer`` ``batch_process`` op)."""
+    transitions (an ``OfflineTrainer`` ``batch_process`` op); ``[B]`` batches (of
+    :func:`~torchrl_defog.data.make_transition_buffer`) pass through."""
+    if batch.ndim == 1:
+        return batch
     if batch.ndim != 2 or batch.shape[1] != 1:
         raise ValueError(
             f"to_transitions expects [batch, 1] windows (make_defog_buffer(context_len=1)), got "
@@ -286,7 +289,7 @@ def train_td3bc(cfg, out_dir, *, data, stats, info, dist=None, resume: bool = Fa
     """
     from torchrl.objectives import SoftUpdate
 
-    from ..data import make_defog_buffer
+    from ..data import make_transition_buffer
     from .checkpoint import save_checkpoint
     from .distributed import DistInfo
     from .hooks import CheckpointHook, EvalHook, LogHook
@@ -319,14 +322,12 @@ def train_td3bc(cfg, out_dir, *, data, stats, info, dist=None, resume: bool = Fa
         noise_clip=cfg.td3bc_noise_clip, gamma=cfg.td3bc_gamma,
     )
     target_updater = SoftUpdate(td3bc, tau=cfg.td3bc_tau)
-    rb = make_defog_buffer(
+    rb = make_transition_buffer(
         data,
-        context_len=1,
         batch_size=cfg.td3bc_batch_size,
         drop_rate=cfg.drop_rate if cfg.method == "td3bc_masked" else 0.0,
         update_interval=cfg.update_interval,
         length_weighted=cfg.length_weighted,
-        drop_next=True,
         seed=cfg.seed * 1_000_003,
     )
     loss = TD3BCCriticLoss(td3bc)
