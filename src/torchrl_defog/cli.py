@@ -17,6 +17,7 @@ SUBCOMMANDS: dict[str, str] = {
     "eval": "torchrl_defog.eval.eval_cmd",
     "plot": "torchrl_defog.eval.plot_cmd",
     "render": "torchrl_defog.eval.render_cmd",
+    "convert": "torchrl_defog.convert",
     "quickstart": "torchrl_defog.quickstart",
 }
 
@@ -35,8 +36,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from .errors import InputError, LockedError
+
     args = build_parser().parse_args(argv)
-    return int(args._run(args) or 0)
+    try:
+        return int(args._run(args) or 0)
+    except (InputError, LockedError) as err:  # a bad checkpoint / dataset, a busy run: one line
+        print(f"defog {args.command}: error: {err}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ from typing import Callable, Optional, Sequence
 import torch
 
 from ..drop import DropProcess, as_drop_process
+from ..errors import CheckpointWriteError
 from .checkpoint import save_checkpoint
 
 __all__ = [
@@ -177,6 +178,7 @@ class CheckpointHook:
         self.every = int(every)
         self.extra = extra or (lambda: {})
         self.enabled = enabled
+        self.failed = None  # the CheckpointWriteError of a failed write
 
     def register(self, trainer) -> None:
         if self.every > 0:
@@ -184,9 +186,13 @@ class CheckpointHook:
         trainer.register_op("end", self.save)
 
     def save(self, trainer):
-        if not self.enabled:
-            return None
-        return save_checkpoint(self.path, {"trainer": trainer.state_dict(), **self.extra()})
+        if not self.enabled or self.failed is not None:
+            return None  # after a failed write (disk full) the end of training does not try again
+        try:
+            return save_checkpoint(self.path, {"trainer": trainer.state_dict(), **self.extra()})
+        except CheckpointWriteError as err:  # the previous checkpoint is intact
+            self.failed = err
+            raise
 
 
 class LogHook:

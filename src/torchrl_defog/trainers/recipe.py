@@ -22,6 +22,7 @@ from typing import Optional, Union
 import torch
 
 from ..configs import RunConfig
+from ..lock import locked_run
 from .checkpoint import load_checkpoint, save_checkpoint
 from .distributed import DistInfo, init_distributed
 from .hooks import CheckpointHook, EvalHook, FreezeTrunkHook, LogHook
@@ -145,7 +146,10 @@ def _load_data(cfg: RunConfig):
         from . import atari_recipe
 
         return atari_recipe.load_data(cfg)
-    data = load_dataset(cfg.dataset_id, root=cfg.dataset_root)
+    from ..datasets.registry import ENVS
+
+    # env given: the dataset's spaces must fit the env, checked before any episode is read
+    data = load_dataset(cfg.dataset_id, root=cfg.dataset_root, env=cfg.env if cfg.env.lower() in ENVS else None)
     info = dataset_info(cfg.dataset_id, root=cfg.dataset_root)
     stats = DatasetStats.from_dataset(data, info=info)  # action bounds from the action space
     return data, stats, info
@@ -163,6 +167,7 @@ def _make_logger(cfg: RunConfig, out_dir: Path, dist: DistInfo):
     return get_logger(kind, logger_name=str(out_dir / "logs"), experiment_name=cfg.method, **kwargs)
 
 
+@locked_run
 def train_run(
     cfg: RunConfig,
     out_dir: Union[str, Path],
@@ -194,7 +199,11 @@ def train_run(
             "or choose another output directory"
         )
     if resume and not ckpt_path.exists():
-        raise FileNotFoundError(f"--resume given but {str(ckpt_path)!r} does not exist")
+        if not (out_dir / "config.json").is_file():
+            raise FileNotFoundError(f"--resume given but {str(ckpt_path)!r} does not exist")
+        # the run was stopped before its first checkpoint: start it again from step 0
+        print(f"note: {out_dir} has no checkpoint yet: --resume starts the run from step 0")
+        resume = False
 
     data, stats, info = _load_data(cfg)
     if info.env_id is not None:
@@ -309,10 +318,17 @@ def run_trainer(trainer, cfg: RunConfig, out_dir: Path, ckpt_path: Path, *, resu
                 write_config: bool = True) -> dict:
     """Restore ``trainer`` from ``ckpt_path`` (``resume``) or write ``config.json``, train, and
     return the run's paths (with ``interrupted=True`` after Ctrl-C)."""
+    from .checkpoint import atomic_write_text, require_keys
+    from .resume import check_same_run, truncate_csv_logs
+
     if resume:
-        trainer.load_state_dict(load_checkpoint(ckpt_path)["trainer"])
+        ck = require_keys(load_checkpoint(ckpt_path), ckpt_path, "trainer", "config")
+        check_same_run(ck, cfg, ckpt_path)
+        trainer.load_state_dict(ck["trainer"])
     elif write_config:
-        (out_dir / "config.json").write_text(cfg.to_json())
+        atomic_write_text(out_dir / "config.json", cfg.to_json())
+    if write_config:  # logged steps past the checkpoint (or of a run that never checkpointed) go
+        truncate_csv_logs(out_dir / "logs", trainer.step)
     trainer.train()
     paths = {"checkpoint": ckpt_path, "config": out_dir / "config.json"}
     if trainer.interrupted:
@@ -346,13 +362,20 @@ def load_agent(path: Union[str, Path], name: Optional[str] = None) -> Agent:
     from ..data import DatasetStats
 
     path = Path(path)
+    from ..errors import CheckpointError
+
     ck = load_checkpoint(path)
     if "policy_state" not in ck:
-        raise ValueError(f"{str(path)!r} holds no policy (keys: {sorted(ck)})")
-    cfg = RunConfig.from_dict(ck["config"])
-    stats = DatasetStats.from_dict(ck["stats"])
-    _, policy = build_policy(cfg, stats, ck["model_kwargs"])
-    policy.load_state_dict(ck["policy_state"])
+        raise CheckpointError(path, f"holds no policy (keys: {sorted(ck)})")
+    try:
+        cfg = RunConfig.from_dict(ck["config"])
+        stats = DatasetStats.from_dict(ck["stats"])
+        _, policy = build_policy(cfg, stats, ck["model_kwargs"])
+        policy.load_state_dict(ck["policy_state"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as err:
+        detail = " ".join(str(err).split())
+        raise CheckpointError(path, f"does not describe a policy this torchrl_defog builds ({type(err).__name__}: "
+                                    f"{detail[:300]}{'...' if len(detail) > 300 else ''})") from None
     policy.eval()
     return Agent(
         name=name or cfg.method, cfg=cfg, policy=policy, inference=_inference_policy(cfg, policy),

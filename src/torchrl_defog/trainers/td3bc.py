@@ -265,6 +265,12 @@ class TD3BCActorHook:
     def _log(self, trainer, logs) -> None:
         logs.update(self.last)
 
+    def state_dict(self) -> dict:
+        return {"last": dict(self.last)}  # logged until the next actor step: a resumed run logs it too
+
+    def load_state_dict(self, state) -> None:
+        self.last = dict(state.get("last", {}))
+
 
 def _optimizer(td3bc_loss, lr: float) -> torch.optim.Optimizer:
     """Adam (no weight decay, TD3+BC's) with one actor and one critic parameter group."""
