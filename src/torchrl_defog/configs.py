@@ -19,7 +19,7 @@ import json
 from dataclasses import dataclass, fields
 from typing import Any, Dict, List, Optional, Tuple
 
-from ._validation import check_rate
+from ._validation import check_device_name, check_precision, check_rate
 
 __all__ = ["RunConfig", "PRESETS", "get_preset", "list_presets", "ENV_TARGETS"]
 
@@ -112,6 +112,16 @@ class RunConfig:
     num_threads: int = 0
     """torch intra-op threads (0 = torch default)."""
 
+    # -- hardware -----------------------------------------------------------------------------
+    device: str = "auto"
+    """``auto`` (CUDA if available, else CPU), ``cpu``, ``cuda``, ``cuda:N`` or ``mps``: model,
+    loss, optimiser, dataset storage and drop mask all live there."""
+    precision: str = "auto"
+    """``fp32``, ``bf16`` (autocast, fp32 master weights and loss reductions) or ``auto`` (the
+    faster one that passes the parity tests on the device, see :mod:`torchrl_defog.devices`)."""
+    compile: bool = False
+    """``torch.compile`` the actor network (falls back to eager, with a warning, if it fails)."""
+
     # -- TD3+BC baselines (method td3bc / td3bc_masked; TD3+BC paper defaults) ----------------
     td3bc_alpha: float = 2.5
     """Weight of the Q term against behaviour cloning."""
@@ -153,6 +163,8 @@ class RunConfig:
         for name in ("steps", "finetune_steps", "warmup_steps", "eval_every", "log_every", "checkpoint_every"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        check_device_name(self.device)
+        check_precision(self.precision)
         if self.hidden % self.n_head:
             raise ValueError(f"hidden ({self.hidden}) must be divisible by n_head ({self.n_head})")
         if not self.target_return > 0:

@@ -124,3 +124,47 @@ def test_eval_env_sub_envs_draw_their_own_streams():
         assert len({tuple(p) for p in pattern}) == 4
     finally:
         env.close()
+
+
+def _sync_vector_factory(env_id):
+    """The pre-ShardedVectorEnv base env: one gymnasium SyncVectorEnv in this process."""
+    def factory(env_seeds):
+        from torchrl.envs.libs.gym import GymWrapper
+
+        vec = gym.vector.SyncVectorEnv([lambda: gym.make(env_id) for _ in env_seeds],
+                                       autoreset_mode=gym.vector.AutoresetMode.DISABLED)
+        vec.reset(seed=[int(s) for s in env_seeds])
+        return GymWrapper(vec)
+    return factory
+
+
+def test_workers_give_identical_results_equal_to_the_serial_sync_vector_env():
+    kw = dict(drop_rates=[0.0, 0.5, 0.9], episodes=3, seed=2, max_steps=150, progress=False)
+    ref = evaluate_drop_rates(obs_policy, "hopper", env_factory=_sync_vector_factory("Hopper-v5"), **kw)
+    for workers in (1, 2, 3):
+        got = evaluate_drop_rates(obs_policy, "hopper", workers=workers, **kw)
+        assert [(e["return"], e["length"]) for e in got.episodes] == [(e["return"], e["length"]) for e in ref.episodes]
+    lengths = [e["length"] for e in ref.episodes]
+    assert len(set(lengths)) > 1  # some episodes end early: switched off, not stepped
+    with pytest.raises(ValueError, match="workers"):
+        evaluate_drop_rates(obs_policy, "hopper", workers=0, **kw)
+
+
+def test_sharded_vector_env_skips_inactive_and_reports_a_lost_worker():
+    from torchrl_defog.envs.vector import ShardedVectorEnv
+
+    env = ShardedVectorEnv("Hopper-v5", seeds=[0, 1, 2, 3], workers=2)
+    try:
+        obs, _ = env.reset()
+        env.set_active(np.array([True, False, True, False]))
+        nxt, rew, term, trunc, _ = env.step(np.full((4, 3), 0.5))
+        assert (nxt[[1, 3]] == obs[[1, 3]]).all() and (rew[[1, 3]] == 0).all()
+        assert not (nxt[[0, 2]] == obs[[0, 2]]).all()
+        env._procs[0].kill()
+        env._procs[0].join()
+        with pytest.raises(RuntimeError, match="worker 1 died"):
+            env.step(np.zeros((4, 3)))
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="workers must be >= 1"):
+        ShardedVectorEnv("Hopper-v5", seeds=[0], workers=0)

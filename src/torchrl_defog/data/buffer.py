@@ -38,6 +38,7 @@ def make_defog_buffer(
     mask_key: NestedKey = MASK_KEY,
     transform=None,
     prefetch: Optional[int] = None,
+    device=None,
     _transitions: bool = False,
 ) -> TensorDictReplayBuffer:
     """Build a replay buffer of frame-dropped ``[batch_size, context_len]`` windows over ``data``.
@@ -74,6 +75,8 @@ def make_defog_buffer(
         transform: a replay-buffer transform, run on every sample (it sees the dropped frames,
             ``drop_span`` and the mask).
         prefetch (int, optional): batches to prepare in background threads.
+        device: where the dataset, the drop mask and the sampling live (default CPU): on an
+            accelerator, batches are drawn and read there with no host copies.
 
     Between training stages, change the rate without rebuilding:
     ``rb.sampler.set_drop_rate(0.9)``, ``rb.sampler.set_process(MarkovDrop(0.2, 0.9))``,
@@ -122,6 +125,7 @@ def make_defog_buffer(
         mask_key=mask_key,
         seed=seed,
         transitions=_transitions,
+        device=device,
     )
     index = TrajectoryIndex.from_data(data, traj_key, end_keys)
     data = add_trajectory_keys(data, traj_key=traj_key, end_keys=end_keys, index=index)
@@ -132,6 +136,7 @@ def make_defog_buffer(
         noise_scale=noise_scale,
         drop_action=drop_action,
         drop_next=drop_next,
+        device="cpu" if device is None else device,
     )
     sampler.prepare(storage)  # trajectory boundaries once, and bad context_len fails here
     return TensorDictReplayBuffer(

@@ -90,6 +90,7 @@ class FrameDropSampler(Sampler):
             the replay buffer (``TensorDictReplayBuffer(..., generator=g)`` or
             ``rb.set_rng(g)``, as TorchRL's samplers take it) replaces the sampler's own from
             then on: ``g``'s state decides the windows and masks, and ``state_dict`` saves it.
+        device: where the sampler's tensors and its generator live (default CPU).
         transitions (bool): return ``[batch]`` transitions instead of ``[batch, 1]`` windows
             (needs ``context_len=1``; the mask is then all true). For transition losses, see
             :func:`~torchrl_defog.data.make_transition_buffer`.
@@ -97,8 +98,9 @@ class FrameDropSampler(Sampler):
     The batch size given to :meth:`sample` (and to the replay buffer) is the number of windows.
     The re-draw cadence counts batches *drawn*: with a prefetching buffer a batch handed out just
     after a re-draw may have been drawn (consistently) under the previous mask.
-    Tensors live on the CPU, like the storage :func:`~torchrl_defog.data.make_defog_buffer` builds;
-    move batches to the training device after sampling.
+    Tensors (trajectory index, mask, spans, the generator) live on ``device`` (default CPU);
+    with a storage on the same device (``make_defog_buffer(..., device=...)``) windows, reads
+    and mask re-draws are tensor ops there, with no per-batch host copies.
     The sampler's state (mask, generator, counters and drop schedule) is saved by
     :meth:`state_dict` / :meth:`dumps`, and so by the replay buffer's own methods.
 
@@ -142,6 +144,7 @@ class FrameDropSampler(Sampler):
         mask_key: NestedKey = MASK_KEY,
         seed: Optional[int] = None,
         transitions: bool = False,
+        device=None,
     ):
         if isinstance(context_len, bool) or not isinstance(context_len, int) or context_len < 1:
             raise ValueError(f"context_len must be an integer >= 1, got {context_len!r}")
@@ -160,7 +163,8 @@ class FrameDropSampler(Sampler):
         if seed is None:
             seed = int(torch.randint(0, 2**62, ()).item())
         self.seed = int(seed)
-        self.generator = torch.Generator().manual_seed(self.seed)
+        self.device = torch.device("cpu" if device is None else device)
+        self.generator = torch.Generator(device=self.device).manual_seed(self.seed)
         self._traj: Optional[TrajectoryIndex] = None
         self._dropped: Optional[torch.Tensor] = None
         self._span: Optional[torch.Tensor] = None
@@ -183,10 +187,10 @@ class FrameDropSampler(Sampler):
             return
         if not isinstance(generator, torch.Generator):
             raise TypeError(f"the replay buffer's generator must be a torch.Generator, got {type(generator).__name__}")
-        if generator.device.type != "cpu":
+        if generator.device.type != self.device.type:
             raise ValueError(
-                f"FrameDropSampler draws on the CPU; got a generator on {generator.device} "
-                "(give the replay buffer a CPU torch.Generator)"
+                f"FrameDropSampler draws on {self.device}; got a generator on {generator.device} "
+                f"(give the replay buffer a torch.Generator(device={str(self.device)!r}))"
             )
         self.generator = generator
 
@@ -260,7 +264,7 @@ class FrameDropSampler(Sampler):
         data = _stored_data(storage)
         if n == 0:
             raise RuntimeError("FrameDropSampler cannot sample from an empty storage")
-        traj = TrajectoryIndex.from_data(data, self.traj_key, self.end_keys)
+        traj = TrajectoryIndex.from_data(data, self.traj_key, self.end_keys).to(self.device)
         if self.context_len > traj.max_length:
             raise ValueError(
                 f"context_len={self.context_len} is longer than every trajectory of the data "
@@ -282,7 +286,7 @@ class FrameDropSampler(Sampler):
         """Use a given mask (bool ``[N]``) until the next re-draw; trajectory starts stay kept."""
         if self._traj is None:
             raise RuntimeError("call prepare(storage) (or sample once) before set_drop_mask()")
-        dropped = torch.as_tensor(dropped)
+        dropped = torch.as_tensor(dropped).to(self.device)
         if dropped.dtype != torch.bool or dropped.shape != self._traj.traj_start.shape:
             raise ValueError(
                 f"drop mask must be a bool tensor of shape {tuple(self._traj.traj_start.shape)}, "
@@ -310,7 +314,7 @@ class FrameDropSampler(Sampler):
         traj_start = self._traj.traj_start
         self._dropped = process.sample_mask(traj_start, self.generator)
         self._span = drop_spans(self._dropped, traj_start)
-        self._noise_seed = int(torch.randint(0, 2**62, (), generator=self.generator))
+        self._noise_seed = int(torch.randint(0, 2**62, (), generator=self.generator, device=self.device))
         self._process = process
         self._num_draws += 1
         self._schedule_step += 1
@@ -336,17 +340,17 @@ class FrameDropSampler(Sampler):
         return index, {self.mask_key: mask, "drop_span": span.unsqueeze(-1)}
 
     def _windows(self, traj: TrajectoryIndex, batch_size: int):
-        g = self.generator
+        g, dev = self.generator, self.device
         if self.length_weighted:
-            end = torch.randint(traj.num_transitions, (batch_size,), generator=g)
+            end = torch.randint(traj.num_transitions, (batch_size,), generator=g, device=dev)
         else:
-            which = torch.randint(traj.num_trajectories, (batch_size,), generator=g)
+            which = torch.randint(traj.num_trajectories, (batch_size,), generator=g, device=dev)
             length = traj.lengths[which]
-            offset = (torch.rand(batch_size, generator=g) * length).long()
+            offset = (torch.rand(batch_size, generator=g, device=dev) * length).long()
             end = traj.starts[which] + torch.minimum(offset, length - 1)
         end = end.unsqueeze(1)
         first = torch.maximum(traj.start_of[end], end - (self.context_len - 1))
-        index = first + torch.arange(self.context_len)
+        index = first + torch.arange(self.context_len, device=dev)
         mask = index <= end
         return torch.minimum(index, end), mask
 
@@ -354,7 +358,7 @@ class FrameDropSampler(Sampler):
         """The frame-drop reading of arbitrary true indices (all treated as valid)."""
         if self._span is None:
             return None
-        index = torch.as_tensor(index, dtype=torch.long)
+        index = torch.as_tensor(index, dtype=torch.long).to(self._span.device)
         span = self._span[index]
         return FrameDropWindow(index=index, read_index=index - span, drop_span=span, mask=None, sampler=self)
 
@@ -386,9 +390,17 @@ class FrameDropSampler(Sampler):
         }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        self.generator.set_state(state_dict["generator_state"])
+        try:
+            self.generator.set_state(state_dict["generator_state"].cpu())
+        except RuntimeError as err:
+            raise ValueError(
+                f"FrameDropSampler.load_state_dict: the saved generator state does not fit this "
+                f"sampler's generator on {self.device} (was it saved on another device type? "
+                f"resume on the device the run started on): {err}"
+            ) from None
         self.seed = int(state_dict["seed"])
-        self._dropped = state_dict["drop_mask"]
+        mask = state_dict["drop_mask"]
+        self._dropped = None if mask is None else mask.to(self.device)
         self._span = None
         if self._dropped is not None and self._traj is not None:
             if self._dropped.numel() != self._traj.num_transitions:

@@ -88,7 +88,7 @@ class FrameDropStorage(TensorStorage):
             frame, or the held frame when step ``i + 1`` is dropped, with
             ``("next", "drop_span")`` / ``("next", "frame_dropped")``. A trajectory's final next
             observation counts as delivered. Used for transition-level learners (TD3+BC masked).
-        device: the storage device. Defaults to CPU.
+        device: the storage device (the data is moved there). Defaults to CPU.
 
     Examples:
         >>> import torch
@@ -116,6 +116,7 @@ class FrameDropStorage(TensorStorage):
         device="cpu",
     ):
         check_flat_data(storage, "storage")
+        storage = storage.to(device)
         super().__init__(storage, device=device)
         self._set_last_cursor(storage.shape[0] - 1)  # pre-filled: dumps() saves all of it
         self.observation_keys = tuple(observation_keys)
@@ -205,8 +206,13 @@ class FrameDropStorage(TensorStorage):
         for key in held_keys:
             held.set(key, self._placeholder(key, held.get(key), window.index, span, dropped))
         out.update(held)
-        if window.mask is not None and not bool(window.mask.all()):
-            out[~window.mask] = 0
+        mask = window.mask
+        if mask is not None and out.device is not None and out.device.type != "cpu":
+            # zero the padding without reading the mask on the host
+            out = out.apply(lambda t: torch.where(mask.view(mask.shape + (1,) * (t.ndim - mask.ndim)), t,
+                                                  torch.zeros((), dtype=t.dtype, device=t.device)))
+        elif mask is not None and not bool(mask.all()):
+            out[~mask] = 0
         out.set("drop_span", span.unsqueeze(-1))
         out.set("frame_dropped", dropped.unsqueeze(-1))
         if window.mask is not None:
@@ -227,7 +233,7 @@ class FrameDropStorage(TensorStorage):
         feat = value.shape[index.ndim :]
         d = max(1, math.prod(feat))
         seed = self._current_noise_seed() + self.observation_keys.index(key)  # one stream per key
-        stream = torch.arange(d, dtype=torch.int64)
+        stream = torch.arange(d, dtype=torch.int64, device=index.device)
         counter = index.unsqueeze(-1)
         u1 = counter_uniform(seed, 2 * stream, counter)
         u2 = counter_uniform(seed, 2 * stream + 1, counter)

@@ -68,6 +68,10 @@ class TrajectoryIndex:
     starts: torch.Tensor
     lengths: torch.Tensor
 
+    def to(self, device) -> "TrajectoryIndex":
+        """The same index on ``device``."""
+        return TrajectoryIndex(*(t.to(device) for t in (self.traj_start, self.start_of, self.starts, self.lengths)))
+
     @property
     def num_transitions(self) -> int:
         return int(self.traj_start.numel())

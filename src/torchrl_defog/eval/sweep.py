@@ -125,17 +125,20 @@ def make_eval_env(
     max_steps: int = 1000,
     hold_keys=("observation", "return_to_go"),
     env_factory: Optional[Callable] = None,
+    workers: int = 1,
 ):
     """The evaluation pipeline: N gymnasium envs (one per episode) as one TorchRL batched env.
 
-    ``GymWrapper(SyncVectorEnv)`` -> ``DoubleToFloat`` -> ``StepCounter`` -> ``InitTracker`` ->
+    ``GymWrapper(ShardedVectorEnv)`` -> ``DoubleToFloat`` -> ``StepCounter`` -> ``InitTracker`` ->
     ``TargetReturn(target, mode="reduce")`` -> ``FrameDropTransform`` (holds observation and
     return-to-go; one rate and one stream per sub-env).
 
-    ``env_factory(env_seeds)``, if given, builds the batched base env instead of the gymnasium
-    ``SyncVectorEnv`` (e.g. :func:`~torchrl_defog.envs.atari.make_atari_env`'s preprocessed ALE).
+    The gymnasium envs are stepped in ``workers`` processes
+    (:class:`~torchrl_defog.envs.vector.ShardedVectorEnv`; each sub-env is stepped as
+    ``SyncVectorEnv`` steps it, so results do not depend on ``workers``).
+    ``env_factory(env_seeds)``, if given, builds the batched base env instead (e.g.
+    :func:`~torchrl_defog.envs.atari.make_atari_env`'s preprocessed ALE).
     """
-    import gymnasium as gym
     from torchrl.envs import Compose, DoubleToFloat, InitTracker, StepCounter, TargetReturn, TransformedEnv
     from torchrl.envs.libs.gym import GymWrapper
 
@@ -149,14 +152,11 @@ def make_eval_env(
     if env_factory is not None:
         base = env_factory([int(s) for s in env_seeds])
     else:
-        vec = gym.vector.SyncVectorEnv(
-            [lambda: gym.make(env_id) for _ in range(n)],
-            autoreset_mode=gym.vector.AutoresetMode.DISABLED,
-        )
-        # Seed every sub-env once with its own episode seed; later partial resets continue that
-        # sub-env's own RNG, so nothing depends on the sub-env's position in the batch.
-        vec.reset(seed=[int(s) for s in env_seeds])
-        base = GymWrapper(vec)
+        from ..envs.vector import ShardedVectorEnv
+
+        # Every sub-env is seeded once with its own episode seed; later partial resets continue
+        # that sub-env's own RNG, so nothing depends on its position in the batch or its shard.
+        base = GymWrapper(ShardedVectorEnv(env_id, [int(s) for s in env_seeds], workers=workers))
     return TransformedEnv(
         base,
         Compose(
@@ -188,6 +188,8 @@ def evaluate_drop_rates(
     progress: bool = True,
     chunk_size: Optional[int] = None,
     env_factory: Optional[Callable] = None,
+    workers: Optional[int] = None,
+    device=None,
 ) -> DropRateSweep:
     """Evaluate ``policy`` at every test drop rate, ``episodes`` episodes each.
 
@@ -206,6 +208,11 @@ def evaluate_drop_rates(
         env_factory: ``env_seeds -> batched TorchRL env`` building the base env (see
             :func:`make_eval_env`); defaults to the preprocessed ALE pipeline for Atari games
             and to gymnasium envs otherwise.
+        workers: processes stepping the gymnasium envs (``None``: :func:`default_workers`,
+            as many as it measures faster with: 2 on a machine with 2 or more cores). Results
+            are identical for every value.
+        device: where the policy runs (default: the device of its parameters, CPU if it has
+            none); each step copies the env's data there and the actions back, once.
 
     Returns:
         a :class:`DropRateSweep` with raw and D4RL-normalised returns.
@@ -247,10 +254,18 @@ def evaluate_drop_rates(
         from tqdm.auto import tqdm
 
         bar = tqdm(total=len(jobs), desc=f"eval {agent}", unit="ep", dynamic_ncols=True)
+    if device is None:
+        params = list(policy.parameters()) if hasattr(policy, "parameters") else []
+        device = params[0].device if params else torch.device("cpu")
+    device = torch.device(device)
+    workers = default_workers() if workers is None else int(workers)
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers!r}")
     results = {}
     for group in groups:
         results.update(_run_group(
-            policy, spec.env_id, group, processes, seed, target_return, max_steps, bar, env_factory
+            policy, spec.env_id, group, processes, seed, target_return, max_steps, bar, env_factory,
+            workers=workers, device=device,
         ))
     if bar is not None:
         bar.close()
@@ -268,7 +283,16 @@ def evaluate_drop_rates(
     return sweep
 
 
-def _run_group(policy, env_id, group, processes, seed, target_return, max_steps, bar, env_factory=None):
+def default_workers() -> int:
+    """Processes the sweep steps its envs in by default: 2 where there are 2 or more cores (the
+    measured optimum on a 2-core machine, BENCHMARKS.md), else 1."""
+    import os
+
+    return 2 if (os.cpu_count() or 1) >= 2 else 1
+
+
+def _run_group(policy, env_id, group, processes, seed, target_return, max_steps, bar, env_factory=None,
+               workers=1, device=None):
     env = make_eval_env(
         env_id,
         [seed + e for _, e in group],
@@ -278,7 +302,11 @@ def _run_group(policy, env_id, group, processes, seed, target_return, max_steps,
         seed=seed,
         max_steps=max_steps,
         env_factory=env_factory,
+        workers=workers,
     )
+    vec = getattr(env.base_env, "_env", None)
+    set_active = getattr(vec, "set_active", None)  # finished episodes stop being stepped
+    on_host = device is None or device.type == "cpu"
     try:
         n = len(group)
         returns = torch.zeros(n, dtype=torch.float64)
@@ -288,7 +316,10 @@ def _run_group(policy, env_id, group, processes, seed, target_return, max_steps,
         if hasattr(policy, "reset"):
             policy.reset()
         for _ in range(max_steps):
-            td = policy(td)
+            if on_host:
+                td = policy(td)
+            else:  # one copy to the policy's device and the actions back
+                td.set("action", policy(td.to(device, non_blocking=True)).get("action").to("cpu"))
             td, td_next = env.step_and_maybe_reset(td)
             reward = td.get(("next", "reward")).reshape(n).double()
             done = td.get(("next", "done")).reshape(n)
@@ -301,6 +332,8 @@ def _run_group(policy, env_id, group, processes, seed, target_return, max_steps,
                 bar.update(int(newly.sum()))
             if bool(finished.all()):
                 break
+            if set_active is not None and bool(newly.any()):
+                set_active((~finished).numpy())
             td = td_next
         if bar is not None and not bool(finished.all()):
             bar.update(int((~finished).sum()))

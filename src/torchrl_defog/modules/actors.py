@@ -24,7 +24,14 @@ def _orthogonal_init(m: nn.Module) -> None:
 
 
 class _DeFogActorBase(nn.Module):
-    """Builds ``self.transformer`` (a :class:`DropSpanDecisionTransformer`) and the aux heads."""
+    """Builds ``self.transformer`` (a :class:`DropSpanDecisionTransformer`) and the aux heads.
+
+    Outputs are fp32 whatever the compute precision (under bf16 autocast the heads run in bf16
+    and are cast back), so TorchRL's losses reduce in fp32.
+    """
+
+    #: :class:`~torchrl_defog.trainers.OfflineTrainer` ``compile=True`` compiles these modules
+    _defog_compilable = True
 
     def __init__(
         self,
@@ -61,7 +68,9 @@ class _DeFogActorBase(nn.Module):
             return x[..., 1, :], ()
         # as in the DT paper, the action token a_t predicts s_{t+1} and g_{t+1}
         action_tokens = x[..., 2, :]
-        return x[..., 1, :], (self.aux_state_head(action_tokens), self.aux_return_head(action_tokens))
+        return x[..., 1, :], (
+            self.aux_state_head(action_tokens).float(), self.aux_return_head(action_tokens).float()
+        )
 
     @classmethod
     def default_config(cls) -> DecisionTransformer.DTConfig:
@@ -127,7 +136,7 @@ class DeFogActor(_DeFogActorBase):
         mask: torch.Tensor | None = None,
     ) -> torch.Tensor | tuple[torch.Tensor, ...]:
         hidden, aux = self._features(observation, action, return_to_go, drop_span, timestep, mask)
-        out = self.action_layer(hidden)
+        out = self.action_layer(hidden).float()
         return (out, *aux) if aux else out
 
 
@@ -174,8 +183,8 @@ class OnlineDeFogActor(_DeFogActorBase):
         mask: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, ...]:
         hidden, aux = self._features(observation, action, return_to_go, drop_span, timestep, mask)
-        mu = self.action_layer_mean(hidden)
-        log_std = torch.tanh(self.action_layer_logstd(hidden))
+        mu = self.action_layer_mean(hidden).float()
+        log_std = torch.tanh(self.action_layer_logstd(hidden).float())
         log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (log_std + 1.0)
         return (mu, log_std.exp(), *aux)
 

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Mapping
 
 import torch
@@ -9,7 +10,7 @@ from torch import nn
 from torch.nn import functional as F
 from torchrl.modules import DecisionTransformer
 
-__all__ = ["DropSpanDecisionTransformer", "load_vanilla_dt_state_dict"]
+__all__ = ["DropSpanDecisionTransformer", "load_vanilla_dt_state_dict", "fast_dropout"]
 
 # Std of the normal init of the new embedding tables (GPT-2's ``initializer_range``).
 _EMBED_INIT_STD = 0.02
@@ -30,6 +31,66 @@ class _TorchRLVocabWarningFilter(logging.Filter):
 
 
 logging.getLogger("transformers.configuration_utils").addFilter(_TorchRLVocabWarningFilter())
+
+
+def _compiling() -> bool:
+    return torch.compiler.is_compiling()
+
+
+def _keep_mask(shape: torch.Size, p: float, device) -> torch.Tensor:
+    """Bernoulli(1 - p) mask from 16 random bits per element (one 64-bit draw per 4 elements)."""
+    n = math.prod(shape)
+    bits = torch.randint(-(2**63), 2**63 - 1, ((n + 3) // 4,), dtype=torch.int64, device=device)
+    threshold = round(float(p) * 65536) - 32768  # keep iff the int16 draw >= threshold
+    return (bits.view(torch.int16)[:n] >= threshold).view(shape)
+
+
+def fast_dropout(x: torch.Tensor, p: float, training: bool = True) -> torch.Tensor:
+    """``F.dropout`` with a cheaper mask on CPU (``p`` resolved to 1/65536; same expectation).
+
+    On CPU, ATen draws one Mersenne-Twister number per element, which made dropout ~20% of a
+    small model's training step; here one 64-bit draw gives four 16-bit uniforms. Masks come
+    from the global torch generator (``torch.manual_seed`` fixes them). Other devices use
+    ``F.dropout``.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_defog.modules.transformer import fast_dropout
+        >>> _ = torch.manual_seed(0)
+        >>> y = fast_dropout(torch.ones(100_000), 0.1)
+        >>> round(float((y == 0).float().mean()), 2), round(float(y.mean()), 2)
+        (0.1, 1.0)
+    """
+    if not training or p == 0.0:
+        return x
+    if p >= 1.0:
+        return x * 0.0
+    if x.device.type != "cpu":
+        return F.dropout(x, p, True)
+    keep = _keep_mask(x.shape, p, x.device)
+    return torch.where(keep, x * (1.0 / (1.0 - p)), torch.zeros((), dtype=x.dtype, device=x.device))
+
+
+def _dropout(x: torch.Tensor, module: nn.Dropout) -> torch.Tensor:
+    # follows the module's own p and train/eval flag (freeze_trunk may change either)
+    return fast_dropout(x, module.p, module.training)
+
+
+def _attention(q, k, v, allowed, dropout: nn.Dropout, scale: float) -> torch.Tensor:
+    p = dropout.p if dropout.training else 0.0
+    if p == 0.0 or q.device.type != "cpu":
+        return F.scaled_dot_product_attention(
+            q, k, v, attn_mask=allowed, is_causal=allowed is None, dropout_p=p, scale=scale
+        )
+    # CPU training with attention dropout: SDPA falls back to its math path and ATen's slow
+    # per-element dropout; the same math with the fast mask
+    T = q.shape[-2]
+    if allowed is None:
+        allowed = torch.ones(T, T, dtype=torch.bool, device=q.device).tril()
+    scores = (q @ k.transpose(-1, -2)) * scale
+    scores = scores.masked_fill(~allowed, float("-inf"))
+    weights = torch.softmax(scores, dim=-1, dtype=torch.float32).to(q.dtype)
+    return fast_dropout(weights, p) @ v
 
 
 class DropSpanDecisionTransformer(DecisionTransformer):
@@ -211,8 +272,11 @@ class DropSpanDecisionTransformer(DecisionTransformer):
                     f"{name} must have shape {(*lead, 1)} ([*batch, K, 1]), got "
                     f"{tuple(value.shape)} (observation is {tuple(observation.shape)})."
                 )
-            if value.numel() and bool(value.min() < 0):
-                raise ValueError(f"{name} must be >= 0, got min {int(value.min())}.")
+            # a value check reads the device: on CPU always (free), elsewhere in eval mode only
+            # (training spans come from the sampler); never inside a compiled graph
+            if value.numel() and (value.device.type == "cpu" or not self.training) and not _compiling():
+                if bool(value.min() < 0):
+                    raise ValueError(f"{name} must be >= 0, got min {int(value.min())}.")
         if mask is not None and mask.shape != lead:
             raise ValueError(
                 f"mask must have shape {tuple(lead)} ([*batch, K]), got {tuple(mask.shape)}."
@@ -268,28 +332,55 @@ class DropSpanDecisionTransformer(DecisionTransformer):
         return x.reshape(*batch_shape, K, 3, self.hidden_size)
 
     def _trunk(self, x: torch.Tensor, token_mask: torch.Tensor | None) -> torch.Tensor:
-        """GPT-2's forward (pre-LN blocks, learned positions) over ``self.transformer``'s modules."""
+        """GPT-2's forward (pre-LN blocks, learned positions) on ``self.transformer``'s parameters.
+
+        Functional: the same parameters and the same math as ``GPT2Model.forward`` (tested), in
+        far fewer Python calls, with two speed-ups:
+
+        - under ``torch.autocast(dtype=bfloat16)`` the whole residual stream runs in bf16 with
+          the (fp32 master) parameters cast once per forward, instead of autocast's fp32 round
+          trip around every layer norm (most of a bf16 step's time went to those casts);
+        - on CPU, dropout masks come from :func:`fast_dropout` (16 random bits per element from
+          one 64-bit draw per 4 elements, ~3x faster than ``F.dropout``'s per-element draws).
+
+        Module hooks registered on ``self.transformer`` or its submodules do not fire here (they
+        are not called); build with ``fast_trunk=False`` for HF's forward where they do.
+        """
         gpt = self.transformer
         B, T, h = x.shape
-        x = gpt.drop(x + gpt.wpe.weight[:T])
-        attn_mask = None
-        if token_mask is not None:
-            # causal & valid key; a token always sees itself, so masked (e.g. left-padded)
-            # queries stay finite and cannot turn the values of later layers into NaN
-            eye = torch.eye(T, dtype=torch.bool, device=x.device)
-            causal = torch.ones(T, T, dtype=torch.bool, device=x.device).tril()
-            attn_mask = (causal & (token_mask.bool().unsqueeze(-2) | eye)).unsqueeze(1)
-        for block in gpt.h:
-            attn = block.attn
-            q, k, v = attn.c_attn(block.ln_1(x)).split(h, dim=-1)
-            q, k, v = (t.view(B, T, -1, attn.head_dim).transpose(1, 2) for t in (q, k, v))
-            y = F.scaled_dot_product_attention(
-                q, k, v, attn_mask=attn_mask, is_causal=attn_mask is None,
-                dropout_p=attn.attn_dropout.p if self.training else 0.0, scale=attn.scaling,
-            )
-            x = x + attn.resid_dropout(attn.c_proj(y.transpose(1, 2).reshape(B, T, h)))
-            x = x + block.mlp(block.ln_2(x))
-        return gpt.ln_f(x)
+        device_type = x.device.type
+        dtype = torch.get_autocast_dtype(device_type) if torch.is_autocast_enabled(device_type) else x.dtype
+        with torch.autocast(device_type, enabled=False):
+            x = x.to(dtype)
+
+            def cast(t):
+                return t if t.dtype == dtype else t.to(dtype)
+
+            def linear(inp, conv):  # HF's Conv1D: weight [in, out]
+                out = torch.addmm(cast(conv.bias), inp.reshape(-1, inp.shape[-1]), cast(conv.weight))
+                return out.view(*inp.shape[:-1], out.shape[-1])
+
+            def norm(inp, ln):
+                return F.layer_norm(inp, ln.normalized_shape, cast(ln.weight), cast(ln.bias), ln.eps)
+
+            x = _dropout(x + cast(gpt.wpe.weight[:T]), gpt.drop)
+            allowed = None
+            if token_mask is not None:
+                # causal & valid key; a token always sees itself, so masked (e.g. left-padded)
+                # queries stay finite and cannot turn the values of later layers into NaN
+                eye = torch.eye(T, dtype=torch.bool, device=x.device)
+                causal = torch.ones(T, T, dtype=torch.bool, device=x.device).tril()
+                allowed = (causal & (token_mask.bool().unsqueeze(-2) | eye)).unsqueeze(1)
+            for block in gpt.h:
+                attn = block.attn
+                q, k, v = linear(norm(x, block.ln_1), attn.c_attn).split(h, dim=-1)
+                q, k, v = (t.view(B, T, -1, attn.head_dim).transpose(1, 2) for t in (q, k, v))
+                y = _attention(q, k, v, allowed, attn.attn_dropout, attn.scaling)
+                x = x + _dropout(linear(y.transpose(1, 2).reshape(B, T, h), attn.c_proj), attn.resid_dropout)
+                mlp = block.mlp
+                m = mlp.act(linear(norm(x, block.ln_2), mlp.c_fc))
+                x = x + _dropout(linear(m, mlp.c_proj), mlp.dropout)
+            return norm(x, gpt.ln_f)
 
     def forward(
         self,

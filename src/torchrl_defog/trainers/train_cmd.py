@@ -18,8 +18,13 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a config field (repeatable)")
     g = p.add_argument_group("config fields (override the preset)")
+    defaults = RunConfig()
     for f in fields(RunConfig):
-        g.add_argument(f"--{f.name.replace('_', '-')}", dest=f"cfg_{f.name}", default=None, metavar="V")
+        flag = f"--{f.name.replace('_', '-')}"
+        if isinstance(getattr(defaults, f.name), bool):  # `--compile` alone means true
+            g.add_argument(flag, dest=f"cfg_{f.name}", default=None, metavar="V", nargs="?", const="true")
+        else:
+            g.add_argument(flag, dest=f"cfg_{f.name}", default=None, metavar="V")
 
 
 def config_from_args(args: argparse.Namespace):

@@ -24,7 +24,7 @@ from typing import Callable, Dict, List, Optional
 import torch
 from tensordict import TensorDictBase
 
-__all__ = ["OfflineTrainer", "make_optimizer", "warmup_schedule", "sum_losses"]
+__all__ = ["OfflineTrainer", "StepLogs", "make_optimizer", "warmup_schedule", "sum_losses"]
 
 STAGES = ("pre_step", "batch_process", "post_loss", "post_optim", "post_step", "end")
 
@@ -38,16 +38,45 @@ def sum_losses(loss_td: TensorDictBase) -> torch.Tensor:
     return sum(loss_td.get(k) for k in keys)
 
 
+class StepLogs(dict):
+    """The scalars of one training step, kept as (device) tensors until they are read.
+
+    Reading a value (``logs["loss"]``, ``items()``, ``values()``, ``get``) converts it to a
+    Python float, which is the only point where a device value is copied to the host: the
+    training loop itself never waits for the device, hooks that log every ``n`` steps pay for
+    the copy every ``n`` steps.
+    """
+
+    def __getitem__(self, key):
+        value = super().__getitem__(key)
+        return float(value) if isinstance(value, torch.Tensor) else value
+
+    def get(self, key, default=None):
+        return self[key] if key in self else default
+
+    def items(self):
+        return [(k, self[k]) for k in self]
+
+    def values(self):
+        return [self[k] for k in self]
+
+    def to_dict(self) -> Dict[str, float]:
+        return dict(self.items())
+
+
 def make_optimizer(
     loss_module: torch.nn.Module,
     *,
     lr: float,
     weight_decay: float,
     params: Optional[List[torch.nn.Parameter]] = None,
+    fused: Optional[bool] = None,
 ) -> torch.optim.Optimizer:
     """AdamW over ``params`` (default: every trainable parameter of ``loss_module``).
 
     A learned entropy temperature (``log_alpha`` of ``OnlineDTLoss``) gets no weight decay.
+    ``fused`` (default: where the parameters' device supports it: CPU and CUDA) uses torch's
+    fused AdamW kernel (one kernel for all parameters instead of a dozen ops per tensor).
     """
     if params is None:
         params = [p for p in loss_module.parameters() if p.requires_grad]
@@ -60,7 +89,9 @@ def make_optimizer(
     groups = [{"params": decay, "weight_decay": weight_decay}]
     if no_decay:
         groups.append({"params": no_decay, "weight_decay": 0.0})
-    return torch.optim.AdamW(groups, lr=lr)
+    if fused is None:
+        fused = all(p.device.type in ("cpu", "cuda") and p.is_floating_point() for p in params)
+    return torch.optim.AdamW(groups, lr=lr, fused=bool(fused))
 
 
 def warmup_schedule(optimizer: torch.optim.Optimizer, warmup_steps: int):
@@ -87,6 +118,18 @@ class OfflineTrainer:
             initialised process group, see :mod:`torchrl_defog.trainers.distributed`); the wrapper
             is rebuilt whenever a hook replaces the optimiser (the set of trainable parameters
             changes at the freeze-trunk switch).
+        device: where the loss module lives; batches not already there are moved to it
+            (``non_blocking``). ``None``: use batches where they are.
+        precision: ``"fp32"`` or ``"bf16"`` (the loss forward under ``torch.autocast`` to
+            bfloat16; parameters, gradients and optimiser state stay fp32, the DeFog actors
+            return fp32 outputs so loss terms are reduced in fp32).
+        compile: ``torch.compile`` every compilable actor network inside ``loss_module`` (the
+            DeFog actors) for the duration of :meth:`train`. If compilation fails, a warning
+            names the reason and the step runs eagerly.
+        check_every: how often the non-finite-loss check reads the device (``None``: every step
+            on CPU, where it costs nothing, every 50 steps elsewhere). The error names the first
+            bad step; with a deferred check the weights have taken the bad updates since, so no
+            checkpoint is written after it (the last periodic one is the clean state).
 
     Examples:
         >>> import torch
@@ -122,9 +165,24 @@ class OfflineTrainer:
         grad_clip: Optional[float] = None,
         progress: bool = True,
         distributed: bool = False,
+        device: Optional[torch.device] = None,
+        precision: str = "fp32",
+        compile: bool = False,
+        check_every: Optional[int] = None,
     ):
         if int(total_steps) < 0:
             raise ValueError(f"total_steps must be >= 0, got {total_steps!r}")
+        if precision not in ("fp32", "bf16"):
+            raise ValueError(f"precision must be 'fp32' or 'bf16', got {precision!r}")
+        self.device = None if device is None else torch.device(device)
+        self.precision = precision
+        self.compile = bool(compile)
+        self._compiled: List[torch.nn.Module] = []
+        on_cpu = self.device is None or self.device.type == "cpu"
+        self.check_every = int(check_every) if check_every else (1 if on_cpu else 50)
+        self._finite: List[torch.Tensor] = []  # deferred non-finite checks: (step, flag)
+        self._finite_from = 0
+        self.corrupted_at: Optional[int] = None
         self.loss_module = loss_module
         self.replay_buffer = replay_buffer
         self.optimizer = optimizer
@@ -140,7 +198,17 @@ class OfflineTrainer:
         self.interrupted = False
         self._ops: Dict[str, List] = {s: [] for s in STAGES}
         self._hooks: List = []  # objects with state_dict / load_state_dict / on_load
-        self.last_logs: Dict[str, float] = {}
+        self._last_logs: Dict = {}
+
+    @property
+    def last_logs(self) -> Dict[str, float]:
+        """The scalars of the last step, as Python floats (reading them syncs the device)."""
+        logs = self._last_logs
+        return logs.to_dict() if isinstance(logs, StepLogs) else dict(logs)
+
+    @last_logs.setter
+    def last_logs(self, logs) -> None:
+        self._last_logs = logs
 
     # -- hooks ----------------------------------------------------------------------------
     def register_op(self, stage: str, op: Callable) -> None:
@@ -158,31 +226,93 @@ class OfflineTrainer:
             op(*args)
 
     # -- one step -------------------------------------------------------------------------
-    def optim_step(self) -> Dict[str, float]:
+    def optim_step(self) -> StepLogs:
         self._fire("pre_step", self)
         batch = self.replay_buffer.sample()
         for op in self._ops["batch_process"]:
             batch = op(batch)
+        if self.device is not None and batch.device != self.device:
+            batch = batch.to(self.device, non_blocking=True)
         self.loss_module.train()
-        loss_td = self._forward_module()(batch)
+        loss_td = self._loss(batch)
         loss = sum_losses(loss_td)
-        if not torch.isfinite(loss):
-            raise FloatingPointError(f"non-finite loss {float(loss)} at step {self.step}")
+        self._check_finite(loss)
         self._fire("post_loss", self, loss_td)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        params = [p for g in self.optimizer.param_groups for p in g["params"]]
-        logs = {k: float(v.detach()) for k, v in loss_td.items() if isinstance(k, str) and v.numel() == 1}
+        logs = StepLogs((k, v.detach()) for k, v in loss_td.items() if isinstance(k, str) and v.numel() == 1)
         if self.grad_clip:
-            logs["grad_norm"] = float(torch.nn.utils.clip_grad_norm_(params, self.grad_clip))
+            params = [p for g in self.optimizer.param_groups for p in g["params"]]
+            logs["grad_norm"] = torch.nn.utils.clip_grad_norm_(params, self.grad_clip).detach()
         self.optimizer.step()
         if self.scheduler is not None:
             self.scheduler.step()
-        logs["loss"] = float(loss.detach())  # the total (overrides a "loss" entry: the same value then)
+        logs["loss"] = loss.detach()  # the total (overrides a "loss" entry: the same value then)
         logs["lr"] = self.optimizer.param_groups[0]["lr"]
         self.step += 1
         self._fire("post_optim", self)
         return logs
+
+    def _loss(self, batch):
+        from ..devices import autocast
+
+        device = self.device or batch.device or torch.device("cpu")
+        with autocast(device, self.precision):
+            if not (self.compile and self._compiled and not getattr(self, "_compile_checked", False)):
+                return self._forward_module()(batch)
+            try:  # the first compiled call: compilation happens (and may fail) here
+                out = self._forward_module()(batch)
+            except Exception as err:  # noqa: BLE001 - any compiler failure falls back to eager
+                import warnings
+
+                warnings.warn(
+                    f"torch.compile failed ({type(err).__name__}: {str(err).splitlines()[0][:300]}); "
+                    "training continues eagerly",
+                    stacklevel=3,
+                )
+                self._uncompile()
+                out = self._forward_module()(batch)
+            self._compile_checked = True
+            return out
+
+    def _check_finite(self, loss: torch.Tensor) -> None:
+        if self.check_every <= 1:
+            if not torch.isfinite(loss):
+                raise FloatingPointError(f"non-finite loss {float(loss)} at step {self.step}")
+            return
+        if not self._finite:
+            self._finite_from = self.step
+        self._finite.append(torch.isfinite(loss.detach()))
+        if len(self._finite) >= self.check_every:
+            self.flush_checks()
+
+    def flush_checks(self) -> None:
+        """Read the deferred non-finite checks now (raises ``FloatingPointError``)."""
+        if not self._finite:
+            return
+        flags = torch.stack(self._finite)
+        self._finite = []
+        if not bool(flags.all()):
+            bad = self._finite_from + int((~flags).nonzero()[0, 0])
+            self.corrupted_at = bad
+            raise FloatingPointError(
+                f"non-finite loss at step {bad} (checked every {self.check_every} steps: the "
+                f"updates of steps {bad}..{self.step - 1} used it; no checkpoint is written after it)"
+            )
+
+    def _compile_modules(self) -> None:
+        if not self.compile or self._compiled:
+            return
+        for module in self.loss_module.modules():
+            if getattr(module, "_defog_compilable", False):
+                module.compile(dynamic=False)
+                self._compiled.append(module)
+        self._compile_checked = False
+
+    def _uncompile(self) -> None:
+        for module in self._compiled:
+            module._compiled_call_impl = None  # back to eager (nn.Module.compile's hook)
+        self._compiled = []
 
     def _forward_module(self):
         if not self.distributed:
@@ -205,25 +335,29 @@ class OfflineTrainer:
 
             bar = tqdm(total=self.total_steps, initial=self.step, desc="train", dynamic_ncols=True)
         t0, s0 = time.perf_counter(), self.step
+        show_every = max(10, self.check_every)
+        self._compile_modules()
         try:
             while self.step < self.total_steps:
                 logs = self.optim_step()
                 dt = time.perf_counter() - t0
                 logs["steps_per_s"] = (self.step - s0) / dt if dt > 0 else math.nan
-                self.last_logs = logs
+                self._last_logs = logs
                 self._fire("post_step", self, logs)
                 if bar is not None:
                     bar.update(1)
-                    if self.step % 10 == 0 or self.step == self.total_steps:
+                    if self.step % show_every == 0 or self.step == self.total_steps:
                         bar.set_postfix(
                             stage=self.stage, loss=f"{logs['loss']:.4f}",
                             it_s=f"{logs['steps_per_s']:.1f}", refresh=False,
                         )
+            self.flush_checks()
         except KeyboardInterrupt:
             self.interrupted = True
         finally:
             if bar is not None:
                 bar.close()
+            self._uncompile()
             self._fire("end", self)
 
     # -- state ----------------------------------------------------------------------------
