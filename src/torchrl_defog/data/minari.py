@@ -33,6 +33,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -41,7 +42,10 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from ..errors import DatasetError
+
 __all__ = [
+    "DatasetError",
     "DatasetInfo",
     "dataset_info",
     "datasets_root",
@@ -164,9 +168,16 @@ def dataset_info(
 ) -> DatasetInfo:
     """Read a dataset's metadata without loading its data."""
     data = resolve_dataset_path(dataset_id_or_path, root=root)
-    meta = json.loads((data / "metadata.json").read_text())
-    obs_shape, _, obs_kind = _box(meta.get("observation_space"))
-    act_shape, act_low, act_high = _box(meta.get("action_space"))
+    meta_path = data / "metadata.json"
+    try:
+        meta = json.loads(meta_path.read_text())
+        if not isinstance(meta, dict):
+            raise ValueError(f"a JSON {type(meta).__name__}, not an object")
+        obs_shape, _, obs_kind = _box(meta.get("observation_space"))
+        act_shape, act_low, act_high = _box(meta.get("action_space"))
+    except (ValueError, TypeError, KeyError, AttributeError, UnicodeDecodeError) as err:
+        raise DatasetError(meta_path, f"is not valid Minari metadata ({type(err).__name__}: {err}); the "
+                                      "dataset is damaged: collect or download it again") from None
     if obs_shape is None or act_shape is None:
         raise NotImplementedError(
             f"dataset {meta.get('dataset_id')!r}: only Box observation and action spaces are "
@@ -215,8 +226,8 @@ def check_env_compatible(info: DatasetInfo, env) -> None:
         ("action", info.action_shape, env.action_space),
     ):
         if tuple(space.shape) != tuple(ds_shape):
-            raise ValueError(
-                f"dataset {info.dataset_id!r} does not match env {name!r}: {what} shape "
+            raise DatasetError(
+                None, f"dataset {info.dataset_id!r} does not match env {name!r}: {what} shape "
                 f"{tuple(ds_shape)} in the dataset, {tuple(space.shape)} in the env"
             )
 
@@ -232,6 +243,30 @@ def check_not_all_zero(td: TensorDict, source: str = "dataset") -> TensorDict:
                 "torchrl_defog.data.minari.load_dataset instead."
             )
     return td
+
+
+def _data_file(data: Path, info: DatasetInfo) -> Path | None:
+    """The dataset's ``main_data.hdf5`` (``None`` for another Minari format), checked to exist."""
+    if info.metadata.get("data_format", "hdf5") != "hdf5":
+        return None
+    f = data / "main_data.hdf5"
+    if not f.is_file():
+        raise DatasetError(f, "is missing: the dataset has its metadata but no data (an interrupted copy?)")
+    if f.stat().st_size == 0:
+        raise DatasetError(f, "is empty (0 bytes): collect or download the dataset again")
+    return f
+
+
+def _read_error(f: Path, err: Exception, episode: int | None = None) -> DatasetError:
+    text = str(err)
+    first = next((ln.strip() for ln in text.splitlines() if ln.strip()), type(err).__name__)
+    m = re.search(r"truncated file: eof = (\d+).*?stored_eof = (\d+)", text)
+    if m:
+        return DatasetError(f, f"is truncated: {m.group(1)} of its {m.group(2)} bytes are there (an interrupted "
+                               "copy or download?); collect or download the dataset again")
+    where = "" if episode is None else f" at episode {episode}"
+    return DatasetError(f, f"cannot be read{where} ({type(err).__name__}: {first}): the file is corrupted or "
+                           "not a Minari dataset")
 
 
 def _as_array(x, what: str, ep_id) -> np.ndarray:
@@ -259,8 +294,12 @@ def load_dataset(
         download: fetch a missing id from the Minari server.
 
     Raises:
-        FileNotFoundError: no such dataset. ValueError: empty episodes, non-finite values,
-        inconsistent lengths or spaces that do not match ``env``.
+        FileNotFoundError: no such dataset. :class:`~torchrl_defog.errors.DatasetError` (a
+        ``ValueError``, one line): damaged ``metadata.json``, a missing, empty, truncated or
+        unreadable ``main_data.hdf5``, empty episodes, non-finite observations / actions /
+        rewards, inconsistent lengths, observations or actions whose shape is not the dataset's
+        space, episode / step counts that differ from the metadata, or spaces that do not match
+        ``env``. All of it is checked here, before any training step.
 
     Examples:
         >>> import tempfile
@@ -276,29 +315,64 @@ def load_dataset(
     info = dataset_info(data)
     if env is not None:
         check_env_compatible(info, env)
-    ds = minari.MinariDataset(data)
+    name = f"dataset {info.dataset_id!r}"
+    hdf5 = _data_file(data, info)
+    try:
+        ds = minari.MinariDataset(data)
+        episodes = ds.iterate_episodes()
+    except DatasetError:
+        raise
+    except Exception as err:  # h5py / minari: OSError, ValueError, KeyError, ...
+        raise _read_error(hdf5 or data, err) from None
     obs, nobs, act, rew, term, trunc, ep_ids, tsteps, rtg = ([] for _ in range(9))
-    for e, ep in enumerate(ds.iterate_episodes()):
+    e = -1
+    while True:
+        try:
+            ep = next(episodes)
+        except StopIteration:
+            break
+        except DatasetError:
+            raise
+        except KeyError as err:
+            if "doesn't exist" not in str(err):
+                raise _read_error(hdf5 or data, err, episode=e + 1 if e >= 0 else None) from None
+            raise DatasetError(
+                hdf5 or data, f"has no episode {e + 1} although metadata.json says {info.total_episodes} "
+                "episodes: the dataset is incomplete or was changed"
+            ) from None
+        except Exception as err:
+            raise _read_error(hdf5 or data, err, episode=e + 1 if e >= 0 else None) from None
+        e += 1
         o = _as_array(ep.observations, "observations", ep.id)
         a = _as_array(ep.actions, "actions", ep.id)
         r = np.asarray(ep.rewards, np.float64).reshape(-1)
         n = len(r)
         if n == 0:
-            raise ValueError(f"dataset {info.dataset_id!r}: episode {ep.id} is empty (0 steps)")
+            raise DatasetError(None, f"{name}: episode {ep.id} is empty (0 steps)")
         if len(o) != n + 1 or len(a) != n:
-            raise ValueError(
-                f"dataset {info.dataset_id!r}: episode {ep.id} has {len(o)} observations and "
+            raise DatasetError(
+                None, f"{name}: episode {ep.id} has {len(o)} observations and "
                 f"{len(a)} actions for {n} rewards; expected {n + 1} and {n}"
             )
-        for name, arr in (("observations", o), ("actions", a), ("rewards", r)):
+        for what, arr, space in (("observations", o, info.observation_shape), ("actions", a, info.action_shape)):
+            if tuple(arr.shape[1:]) != tuple(space):
+                raise DatasetError(
+                    None, f"{name}: episode {ep.id} has {what} of shape {tuple(arr.shape[1:])} but the "
+                    f"dataset's {what[:-1]} space is {tuple(space)} (metadata.json)"
+                )
+        for what, arr in (("observations", o), ("actions", a), ("rewards", r)):
             if not np.all(np.isfinite(arr)):
                 bad = int(np.flatnonzero(~np.isfinite(arr).reshape(len(arr), -1).all(1))[0])
-                raise ValueError(
-                    f"dataset {info.dataset_id!r}: episode {ep.id} has a non-finite value in "
-                    f"{name} at step {bad}"
+                raise DatasetError(
+                    None, f"{name}: episode {ep.id} has a non-finite value in {what} at step {bad}"
                 )
         te = np.asarray(ep.terminations, bool).reshape(-1).copy()
         tr = np.asarray(ep.truncations, bool).reshape(-1).copy()
+        if len(te) != n or len(tr) != n:
+            raise DatasetError(
+                None, f"{name}: episode {ep.id} has {len(te)} terminations and {len(tr)} truncations for "
+                f"{n} rewards; expected {n} of each"
+            )
         if not (te[-1] or tr[-1]):
             tr[-1] = True  # the trajectory ends here in the data
         obs.append(o[:-1].reshape(n, -1))
@@ -311,7 +385,14 @@ def load_dataset(
         tsteps.append(np.arange(n, dtype=np.int64))
         rtg.append(np.cumsum(r[::-1])[::-1])
     if not obs:
-        raise ValueError(f"dataset {info.dataset_id!r} holds no episodes")
+        raise DatasetError(None, f"{name} holds no episodes")
+    n_steps = sum(len(r) for r in rew)
+    meta = info.metadata
+    if (meta.get("total_steps") not in (None, n_steps)) or (meta.get("total_episodes") not in (None, len(obs))):
+        raise DatasetError(
+            hdf5 or data, f"holds {len(obs)} episodes and {n_steps} steps but metadata.json says "
+            f"{meta.get('total_episodes')} and {meta.get('total_steps')}: the dataset is incomplete or was changed"
+        )
 
     def f32(xs):
         return torch.from_numpy(np.concatenate(xs).astype(np.float32))

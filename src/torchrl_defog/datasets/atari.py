@@ -105,11 +105,6 @@ def collect_atari_dataset(
         >>> load_atari_dataset(r.path)["observation"].shape
         torch.Size([30, 4, 84, 84])
     """
-    import ale_py
-    import gymnasium as gym
-    import minari
-    from minari.data_collector import EpisodeBuffer
-
     game = atari_game(env)
     if level not in ATARI_LEVELS:
         raise ValueError(f"unknown Atari level {level!r}; expected one of {list(ATARI_LEVELS)}")
@@ -119,6 +114,18 @@ def collect_atari_dataset(
     dsid = f"defog/{game.name}/{level}-v0"
     root = datasets_root(out)
     final = root / dsid
+    from ..lock import dataset_lock
+
+    with dataset_lock(root, dsid):  # one writer per dataset id; a second one fails clearly
+        return _collect_atari_locked(game, level, n, seed, root, final, dsid, max_episode_steps, overwrite, progress)
+
+
+def _collect_atari_locked(game, level, n, seed, root, final, dsid, max_episode_steps, overwrite, progress):
+    import ale_py
+    import gymnasium as gym
+    import minari
+    from minari.data_collector import EpisodeBuffer
+
     if final.exists() and not overwrite:
         raise FileExistsError(f"a dataset already exists at {final}; pass overwrite=True (CLI: --overwrite)")
     gym.register_envs(ale_py)

@@ -14,6 +14,7 @@ Everything is a pure function of ``seed``: episode ``j`` is reset with a seed de
 """
 from __future__ import annotations
 
+import errno
 import math
 import os
 import shutil
@@ -26,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ..data.minari import datasets_root, minari_root_env
+from ..lock import dataset_lock
 from .policies import PolicyRecord, load_policy_record
 from .registry import ACTION_NOISE, LEVELS, check_level, env_entry, normalized_score
 from .rollout import Episode, episode_seed, make_env, run_episodes
@@ -239,16 +241,40 @@ def write_minari_dataset(
                 dest.parent.mkdir(parents=True, exist_ok=True)
                 shutil.copy2(ns_file, dest)
         final.parent.mkdir(parents=True, exist_ok=True)
-        old = None
-        if final.exists():
-            old = final.parent / f".defog-old-{uuid.uuid4().hex}"
-            os.replace(final, old)
-        os.replace(staging / dataset_id, final)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+        _move_into_place(staging / dataset_id, final, overwrite=overwrite)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
     return final
+
+
+def _move_into_place(built: Path, final: Path, *, overwrite: bool) -> None:
+    """Rename the finished dataset ``built`` onto ``final``. A dataset that another writer put at
+    ``final`` meanwhile is never silently replaced without ``overwrite``; with two writers racing
+    on the last rename, the later one fails (``FileExistsError``) and the other's dataset stays."""
+    old = None
+    if final.exists():
+        if not overwrite:
+            raise FileExistsError(
+                f"a dataset appeared at {final} while this one was being written (another writer?): "
+                "kept it and dropped this one; pass overwrite=True (CLI: --overwrite) to replace it"
+            )
+        old = final.parent / f".defog-old-{uuid.uuid4().hex}"
+        os.replace(final, old)
+    try:
+        os.rename(built, final)  # refuses a non-empty directory that another writer put there
+    except OSError as err:
+        if old is not None and not final.exists():
+            os.replace(old, final)  # put the previous dataset back
+            old = None
+        if err.errno in (errno.EEXIST, errno.ENOTEMPTY):
+            raise FileExistsError(
+                f"another writer put a dataset at {final} while this one was being written: kept "
+                "theirs and dropped this one"
+            ) from None
+        raise
+    finally:
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
 
 
 def _last(n: int, flag: bool) -> np.ndarray:
@@ -298,54 +324,55 @@ def collect_dataset(
     behaviour = _Behaviour(level, record, probe.action_space, int(seed), planned)
     seeds = _Seeds((int(seed), _LEVEL_CODE[level]), n_seeds)
     dsid = dataset_id_for(entry.name, level)
-    if (datasets_root(out) / dsid).exists() and not overwrite:
-        raise FileExistsError(
-            f"a dataset already exists at {datasets_root(out) / dsid}; pass overwrite=True "
-            "(CLI: --overwrite)"
+    with dataset_lock(datasets_root(out), dsid):  # one writer per dataset id; the other fails
+        if (datasets_root(out) / dsid).exists() and not overwrite:
+            raise FileExistsError(
+                f"a dataset already exists at {datasets_root(out) / dsid}; pass overwrite=True "
+                "(CLI: --overwrite)"
+            )
+        bar = update = None
+        if progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=max_steps, unit="step", desc=dsid)
+
+            def update_bar(n):
+                # episodes still running past `steps` are cut afterwards: keep the bar at the cap
+                bar.update(n if max_steps is None else max(0, min(n, max_steps - bar.n)))
+
+            update = update_bar
+        t0 = time.perf_counter()
+        try:
+            stats = run_episodes(
+                entry.env_id, behaviour, seeds, n_envs=n_envs, record=True, max_steps=max_steps,
+                progress=update,
+            )
+        finally:
+            if bar is not None:
+                bar.close()
+        eps = stats.episodes
+        returns = np.array([ep.total_return for ep in eps])
+        # returns of episodes cut by `steps` are partial: score complete episodes when there are any
+        full = np.array([not (ep.truncated and len(ep) < _limit(probe)) for ep in eps])
+        mean_return = float(returns[full].mean() if full.any() else returns.mean())
+        meta = {
+            "env": entry.name, "env_id": entry.env_id, "level": level, "seed": int(seed),
+            "algorithm": "ARS V2-t behaviour policy" if level != "random" else "uniform random",
+            "action_noise": ACTION_NOISE if level in ("expert", "medium") else 0.0,
+            "ref_min_score": entry.ref_min_score, "ref_max_score": entry.ref_max_score,
+            "mean_return": mean_return, "normalized_score": normalized_score(entry.name, mean_return),
+            "generator": "torchrl_defog.datasets.generate",
+        }
+        if record is not None:
+            meta["policy"] = {k: record.meta[k] for k in ("command", "expert_return", "medium_return")}
+        path = write_minari_dataset(
+            dsid, eps, entry.env_id, root=out, metadata=meta, overwrite=overwrite,
+            ref_min_score=entry.ref_min_score, ref_max_score=entry.ref_max_score,
+            algorithm_name=meta["algorithm"],
+            description=f"D4RL-like {level} dataset for {entry.env_id} made by torchrl_defog "
+            f"(seed {seed}).",
         )
-    bar = update = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=max_steps, unit="step", desc=dsid)
-
-        def update_bar(n):
-            # episodes still running past `steps` are cut afterwards: keep the bar at the cap
-            bar.update(n if max_steps is None else max(0, min(n, max_steps - bar.n)))
-
-        update = update_bar
-    t0 = time.perf_counter()
-    try:
-        stats = run_episodes(
-            entry.env_id, behaviour, seeds, n_envs=n_envs, record=True, max_steps=max_steps,
-            progress=update,
-        )
-    finally:
-        if bar is not None:
-            bar.close()
-    eps = stats.episodes
-    returns = np.array([ep.total_return for ep in eps])
-    # returns of episodes cut by `steps` are partial: score complete episodes when there are any
-    full = np.array([not (ep.truncated and len(ep) < _limit(probe)) for ep in eps])
-    mean_return = float(returns[full].mean() if full.any() else returns.mean())
-    meta = {
-        "env": entry.name, "env_id": entry.env_id, "level": level, "seed": int(seed),
-        "algorithm": "ARS V2-t behaviour policy" if level != "random" else "uniform random",
-        "action_noise": ACTION_NOISE if level in ("expert", "medium") else 0.0,
-        "ref_min_score": entry.ref_min_score, "ref_max_score": entry.ref_max_score,
-        "mean_return": mean_return, "normalized_score": normalized_score(entry.name, mean_return),
-        "generator": "torchrl_defog.datasets.generate",
-    }
-    if record is not None:
-        meta["policy"] = {k: record.meta[k] for k in ("command", "expert_return", "medium_return")}
-    path = write_minari_dataset(
-        dsid, eps, entry.env_id, root=out, metadata=meta, overwrite=overwrite,
-        ref_min_score=entry.ref_min_score, ref_max_score=entry.ref_max_score,
-        algorithm_name=meta["algorithm"],
-        description=f"D4RL-like {level} dataset for {entry.env_id} made by torchrl_defog "
-        f"(seed {seed}).",
-    )
-    sec = time.perf_counter() - t0
+        sec = time.perf_counter() - t0
     return CollectResult(
         dsid, path, entry.name, level, int(seed), len(eps), int(sum(len(e) for e in eps)),
         mean_return, normalized_score(entry.name, mean_return), sec,
