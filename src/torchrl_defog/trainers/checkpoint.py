@@ -60,7 +60,7 @@ CHECKPOINT_VERSION = 2
 _PLAIN_TYPES = (type(None), bool, int, float, complex, str, bytes, torch.Size, torch.dtype, torch.device)
 _DICT_TYPES = (dict, OrderedDict)
 _TENSOR_TYPES = (torch.Tensor, torch.nn.Parameter)
-_TEMP_RE = re.compile(r"^\..+\.[A-Za-z0-9_]+\.tmp$")
+_TEMP_RE = re.compile(r"^\.[^/]+\.(pt|json|csv)\.[A-Za-z0-9_]+\.tmp$")  # _atomic_write temp names
 _fdopen = os.fdopen  # the temp file's opener (tests replace it to simulate a full disk)
 
 
