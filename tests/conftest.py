@@ -10,3 +10,21 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import torch
 
 torch.set_num_threads(1)
+
+
+import pytest
+
+#: The device the device-agnostic tests run on: ``DEFOG_TEST_DEVICE=cuda pytest ...`` runs the
+#: same suite on a GPU (benchmarks/gpu_check.sh); the default is the CPU.
+TEST_DEVICE = os.environ.get("DEFOG_TEST_DEVICE", "cpu")
+
+
+@pytest.fixture
+def device():
+    """``torch.device(DEFOG_TEST_DEVICE)``; skips cleanly when that device is missing."""
+    dev = torch.device(TEST_DEVICE)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        pytest.skip(f"DEFOG_TEST_DEVICE={TEST_DEVICE} but CUDA is not available")
+    if dev.type == "mps" and not torch.backends.mps.is_available():
+        pytest.skip(f"DEFOG_TEST_DEVICE={TEST_DEVICE} but MPS is not available")
+    return dev

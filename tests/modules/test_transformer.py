@@ -255,3 +255,35 @@ def test_no_transformers_vocab_warning_on_construction():
     assert r.returncode == 0, r.stderr
     assert "token_id must be" not in r.stderr
     assert "other warning stays" in r.stderr
+
+
+def test_vanilla_loader_sets_the_vanilla_normalisation():
+    # a module built with the project's defaults (rtg_scale 1000) and dataset normalisation
+    # still reproduces TorchRL's vanilla DT after loading its weights
+    vanilla = DecisionTransformer(OBS, ACT, tiny_config()).eval()
+    m = model(obs_loc=torch.randn(OBS), obs_scale=torch.rand(OBS) + 0.5)
+    assert float(m.rtg_scale) == 1000.0
+    load_vanilla_dt_state_dict(m, vanilla.state_dict())
+    assert float(m.rtg_scale) == 1.0 and torch.equal(m.obs_loc, torch.zeros(OBS))
+    x = inputs(2, 3)
+    args = (x["observation"], x["action"], x["return_to_go"])
+    torch.testing.assert_close(m(*args), vanilla(*args))
+    kept = model(rtg_scale=250.0)
+    load_vanilla_dt_state_dict(kept, vanilla.state_dict(), vanilla_normalization=False)
+    assert float(kept.rtg_scale) == 250.0
+    assert not torch.allclose(kept(*args), vanilla(*args))
+
+
+def test_vanilla_dt_actor_loads_into_defog_actor_with_defaults():
+    from torchrl.modules import DTActor
+
+    from torchrl_defog.modules import DeFogActor
+
+    cfg = DTActor.default_config()
+    cfg.n_embd, cfg.n_layer, cfg.n_head, cfg.n_inner = 32, 1, 1, 64
+    vanilla = DTActor(OBS, ACT, transformer_config=cfg).eval()
+    defog = DeFogActor(OBS, ACT, cfg).eval()  # rtg_scale 1000 by default
+    load_vanilla_dt_state_dict(defog, vanilla.state_dict())
+    x = inputs(2, 3)
+    args = (x["observation"], x["action"], x["return_to_go"])
+    torch.testing.assert_close(defog(*args), vanilla(*args))

@@ -124,8 +124,10 @@ class DropSpanDecisionTransformer(DecisionTransformer):
       ``(observation - obs_loc) / obs_scale`` and ``return_to_go / rtg_scale``; callers pass raw
       values. ``obs_scale`` is clamped to at least ``1e-6``.
 
-    ``drop_span=None`` adds no drop-span embedding: with ``max_timestep=None`` this is exactly
-    TorchRL's vanilla DT forward.
+    ``drop_span=None`` adds no drop-span embedding: with ``max_timestep=None``, ``obs_loc=0``,
+    ``obs_scale=1`` **and** ``rtg_scale=1`` (the default ``rtg_scale`` is 1000, the authors'
+    scale) this is exactly TorchRL's vanilla DT forward; :func:`load_vanilla_dt_state_dict`
+    sets that normalisation when it loads a vanilla checkpoint (tested against TorchRL's module).
 
     Args:
         state_dim (int): observation size.
@@ -142,10 +144,14 @@ class DropSpanDecisionTransformer(DecisionTransformer):
         rtg_scale (float): return-to-go divisor. Defaults to ``1000.0`` (the authors' scale).
         attn_implementation (str, optional): GPT-2 attention backend (``"sdpa"`` or
             ``"eager"``) of HF's forward; ``None`` keeps transformers' default.
-        fast_trunk (bool): run the GPT-2 blocks with the module's own loop (same submodules and
-            parameters, ``scaled_dot_product_attention``) instead of ``GPT2Model.forward``,
-            which spends most of a small model's step in Python (config look-ups, mask
-            building). Same outputs (tested against HF's forward). Defaults to ``True``.
+        fast_trunk (bool): run the GPT-2 blocks with the module's own functional loop (same
+            parameters, ``scaled_dot_product_attention``, bf16 residual stream under bf16
+            autocast, a cheaper CPU dropout mask) instead of ``GPT2Model.forward``, which spends
+            most of a small model's step in Python (config look-ups, mask building). Same
+            outputs (tested against HF's forward). Forward hooks and profilers' module scopes
+            on ``transformer`` and its submodules (blocks, attention, MLP) do not fire on this
+            path: hooks on this module itself do; pass ``fast_trunk=False`` to hook inside
+            the trunk. Defaults to ``True``.
         device (torch.device, optional): device of the parameters.
 
     Examples:
@@ -406,15 +412,19 @@ def load_vanilla_dt_state_dict(
     state_dict: Mapping[str, torch.Tensor],
     *,
     zero_new: bool = True,
+    vanilla_normalization: bool = True,
 ) -> list[str]:
     """Loads a vanilla TorchRL DT (or ``DTActor`` / ``OnlineDTActor``) state dict into a DeFog one.
 
     Every key of ``state_dict`` must exist in ``module`` (a mismatch raises, naming the keys);
     keys of ``module`` it lacks must be DeFog's new parts (drop-span / timestep embeddings,
     normalisation buffers, auxiliary heads). With ``zero_new=True`` the new embedding tables are
-    zeroed, so the loaded model reproduces the vanilla model's outputs exactly (with the default
-    normalisation buffers of a fresh module and ``rtg_scale=1``); their gradients are not zero,
-    so finetuning (e.g. :func:`freeze_trunk`) learns them.
+    zeroed, and with ``vanilla_normalization=True`` (default) the normalisation buffers are set
+    to what a vanilla TorchRL DT does (none: ``obs_loc=0``, ``obs_scale=1``, ``rtg_scale=1``,
+    whatever the module was built with), so the loaded model reproduces the vanilla model's
+    outputs exactly; the new tables' gradients are not zero, so finetuning (e.g.
+    :func:`freeze_trunk`) learns them. Pass ``vanilla_normalization=False`` to keep the
+    module's own normalisation (for a vanilla model trained on normalised inputs).
 
     Returns:
         the names of ``module``'s entries that were not in ``state_dict``.
@@ -444,11 +454,16 @@ def load_vanilla_dt_state_dict(
     others = sorted(set(result.missing_keys) - set(allowed))
     if others:
         raise KeyError(f"state_dict misses trunk entries of the DeFog module: {others}.")
-    if zero_new:
-        with torch.no_grad():
-            for mod in module.modules():
-                if isinstance(mod, DropSpanDecisionTransformer):
-                    for emb in (mod.embed_drop_span, mod.embed_timestep):
-                        if emb is not None:
-                            emb.weight.zero_()
+    with torch.no_grad():
+        for mod in module.modules():
+            if not isinstance(mod, DropSpanDecisionTransformer):
+                continue
+            if zero_new:
+                for emb in (mod.embed_drop_span, mod.embed_timestep):
+                    if emb is not None:
+                        emb.weight.zero_()
+            if vanilla_normalization:
+                for name, value in (("obs_loc", 0.0), ("obs_scale", 1.0), ("rtg_scale", 1.0)):
+                    if name not in state_dict and not any(k.endswith("." + name) for k in state_dict):
+                        getattr(mod, name).fill_(value)
     return list(result.missing_keys)

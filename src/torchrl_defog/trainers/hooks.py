@@ -188,6 +188,8 @@ class CheckpointHook:
     def save(self, trainer):
         if not self.enabled or self.failed is not None:
             return None  # after a failed write (disk full) the end of training does not try again
+        if getattr(trainer, "corrupted_at", None) is not None:
+            return None  # a deferred non-finite check fired: the weights took bad updates
         try:
             return save_checkpoint(self.path, {"trainer": trainer.state_dict(), **self.extra()})
         except CheckpointWriteError as err:  # the previous checkpoint is intact

@@ -167,6 +167,21 @@ def _make_logger(cfg: RunConfig, out_dir: Path, dist: DistInfo):
     return get_logger(kind, logger_name=str(out_dir / "logs"), experiment_name=cfg.method, **kwargs)
 
 
+def run_device(cfg: RunConfig, dist: Optional[DistInfo] = None):
+    """``(device, precision)`` of a run: ``cfg.device`` / ``cfg.precision`` resolved (see
+    :mod:`torchrl_defog.devices`); under ``torchrun`` on CUDA each rank takes its local GPU."""
+    import os
+
+    from ..devices import resolve_device, resolve_precision
+
+    device = resolve_device(cfg.device)
+    if dist is not None and dist.enabled and device.type == "cuda" and device.index is None:
+        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", dist.rank)))
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+    return device, resolve_precision(cfg.precision, device, cfg.hidden)
+
+
 @locked_run
 def train_run(
     cfg: RunConfig,
@@ -224,10 +239,12 @@ def train_run(
 
         return train_td3bc(cfg, out_dir, data=data, stats=stats, info=info, dist=dist, resume=resume, progress=progress)
 
+    device, precision = run_device(cfg, dist)
     torch.manual_seed(cfg.seed)  # model init: identical on every rank
     model_kwargs = _model_kwargs(cfg, stats)
     net, policy = build_policy(cfg, stats, model_kwargs)
-    loss = build_loss(cfg, policy, int(stats.act_dim))
+    policy.to(device)
+    loss = build_loss(cfg, policy, int(stats.act_dim)).to(device)
     torch.manual_seed(cfg.seed + 7919 * dist.rank)  # dropout stream of this rank
 
     drop_rate = drop_schedule(cfg) if cfg.method == "defog" else 0.0
@@ -239,6 +256,7 @@ def train_run(
         update_interval=cfg.update_interval,
         length_weighted=cfg.length_weighted,
         seed=cfg.seed * 1_000_003 + dist.rank,
+        device=device,
     )
     sampler = rb.sampler
 
@@ -251,6 +269,7 @@ def train_run(
     trainer = OfflineTrainer(
         loss, rb, optimizer, total_steps=total, scheduler=warmup_schedule(optimizer, cfg.warmup_steps),
         grad_clip=cfg.grad_clip, progress=progress and dist.is_main, distributed=dist.enabled,
+        device=device, precision=precision, compile=cfg.compile, check_every=cfg.log_every or None,
     )
     logger = _make_logger(cfg, out_dir, dist)
 

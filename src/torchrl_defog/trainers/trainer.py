@@ -38,6 +38,21 @@ def sum_losses(loss_td: TensorDictBase) -> torch.Tensor:
     return sum(loss_td.get(k) for k in keys)
 
 
+def _all_modules(root: torch.nn.Module):
+    """Every module reachable from ``root``, including the networks TorchRL losses keep as plain
+    attributes (``loss.actor_network`` is not a registered submodule: its parameters live in
+    ``loss.actor_network_params``)."""
+    seen, stack = set(), [root]
+    while stack:
+        module = stack.pop()
+        if id(module) in seen:
+            continue
+        seen.add(id(module))
+        yield module
+        stack.extend(module.children())
+        stack.extend(v for v in vars(module).values() if isinstance(v, torch.nn.Module))
+
+
 class StepLogs(dict):
     """The scalars of one training step, kept as (device) tensors until they are read.
 
@@ -303,7 +318,7 @@ class OfflineTrainer:
     def _compile_modules(self) -> None:
         if not self.compile or self._compiled:
             return
-        for module in self.loss_module.modules():
+        for module in _all_modules(self.loss_module):
             if getattr(module, "_defog_compilable", False):
                 module.compile(dynamic=False)
                 self._compiled.append(module)
