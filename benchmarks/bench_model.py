@@ -15,14 +15,22 @@ In one run, alternating order over several repeats (medians printed):
 Wall-clock and process CPU time are both printed (CPU time is steadier on a shared machine).
 Targets: ``defog`` >= 0.95x ``dt`` steps/s; DeFog inference latency <= TorchRL's wrapper.
 
-    python benchmarks/bench_model.py [--quick] [--configs small paper] [--threads 2]
+    python benchmarks/bench_model.py [--quick] [--configs preset small paper] [--threads 2]
+        [--variants dt defog defog_bf16 ...] [--device cuda] [--no-inference] [--rss report]
 
-``--quick`` runs the small config only (the paper config takes ~17 s/step on 2 CPU cores).
+``--quick`` runs the small config only (the paper config takes ~7 s/step on 2 CPU cores in
+fp32). Variants ``defog_fused`` (fused AdamW), ``defog_bf16``, ``defog_compile`` and
+``defog_bf16_compile`` are the project's fast paths (OfflineTrainer ``precision`` /
+``compile``); ``--rss report`` compares the peak RSS of 20 paper-size steps in fp32 and bf16.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
+import resource
 import statistics
+import subprocess
+import sys
 import time
 import warnings
 
@@ -44,9 +52,19 @@ from torchrl_defog.modules import DeFogActor, DeFogInferenceWrapper, OnlineDeFog
 
 OBS, ACT, K = 11, 3, 20
 CONFIGS = {
+    "preset": dict(n_embd=64, n_layer=2, n_head=1, n_inner=256, batch=32),  # the *-small presets
     "small": dict(n_embd=128, n_layer=3, n_head=1, n_inner=512, batch=64),
     "paper": dict(n_embd=512, n_layer=4, n_head=4, n_inner=2048, batch=256),
 }
+# DeFog variants with the project's fast path: fused AdamW (make_optimizer's default), bf16
+# autocast (OfflineTrainer precision="bf16"), torch.compile of the actor (compile=True)
+FAST = {"defog_bf16": ("bf16", False), "defog_compile": ("fp32", True), "defog_bf16_compile": ("bf16", True)}
+DEVICE = torch.device("cpu")  # --device
+
+
+def sync():
+    if DEVICE.type == "cuda":
+        torch.cuda.synchronize(DEVICE)
 
 
 def dt_config(cfg):
@@ -86,12 +104,19 @@ def make_variant(name, cfg):
         policy = defog_policy(False, cfg, mask_key=("collector", "mask"))
     else:
         policy = defog_policy(online, cfg)
-    loss = OnlineDTLoss(policy, target_entropy=-float(ACT)) if online else DTLoss(policy)
+    policy.to(DEVICE)
+    loss = (OnlineDTLoss(policy, target_entropy=-float(ACT)) if online else DTLoss(policy)).to(DEVICE)
     params = list(loss.parameters())
-    opt = torch.optim.AdamW(params, lr=1e-4, weight_decay=1e-3)
+    precision, compiled = FAST.get(name, ("fp32", False))
+    fast = name in FAST or name == "defog_fused"
+    opt = torch.optim.AdamW(params, lr=1e-4, weight_decay=1e-3, fused=fast)
+    if compiled:
+        policy.module[0].module.compile(dynamic=False)
+    ctx = (lambda: torch.autocast(DEVICE.type, dtype=torch.bfloat16)) if precision == "bf16" else contextlib.nullcontext
 
     def step(td):
-        out = loss(td)
+        with ctx():
+            out = loss(td)
         total = sum(v for k, v in out.items() if k.startswith("loss"))
         opt.zero_grad(set_to_none=True)
         total.backward()
@@ -113,7 +138,7 @@ def batch(b):
 
 def bench_training(config, variants, repeats, steps):
     cfg = CONFIGS[config]
-    td = batch(cfg["batch"])
+    td = batch(cfg["batch"]).to(DEVICE)
     fns = {}
     for v in variants:
         torch.manual_seed(0)
@@ -124,16 +149,18 @@ def bench_training(config, variants, repeats, steps):
     for r in range(repeats):
         order = variants if r % 2 == 0 else variants[::-1]
         for v in order:
+            sync()
             t0, c0 = time.perf_counter(), time.process_time()
             for _ in range(steps):
                 fns[v](td)
+            sync()
             times[v].append((time.perf_counter() - t0) / steps)
             cpu[v].append((time.process_time() - c0) / steps)
     med = {v: statistics.median(t) for v, t in times.items()}
     cmed = {v: statistics.median(t) for v, t in cpu.items()}
     print(f"\n[train] config={config} batch={cfg['batch']} K={K} ({repeats} repeats x {steps} steps)")
     for v in variants:
-        ref = "odt" if v.startswith("o") else "dt"
+        ref = "odt" if v.startswith("o") and "odt" in med else "dt"
         print(f"  {v:12s} wall {med[v] * 1e3:8.1f} ms/step ({1 / med[v]:6.2f} steps/s, "
               f"{med[ref] / med[v]:.3f}x stock)   cpu {cmed[v] * 1e3:8.1f} ms/step "
               f"({cmed[ref] / cmed[v]:.3f}x stock)")
@@ -191,17 +218,50 @@ def main():
                         help="torch intra-op threads (1 gives steadier numbers on a shared machine)")
     parser.add_argument("--repeats", type=int, default=None, help="override the number of repeats")
     parser.add_argument("--steps", type=int, default=None, help="override the timed steps per repeat")
+    parser.add_argument("--variants", nargs="+", default=None,
+                        help=f"training variants (default: all; fast ones: {', '.join(FAST)}, defog_fused)")
+    parser.add_argument("--no-inference", action="store_true", help="skip the batch-1 latency part")
+    parser.add_argument("--device", default="cpu", help="cpu or cuda (training part only)")
+    parser.add_argument("--rss", default=None, help="'report': peak RSS of 20 paper-size steps, fp32 vs bf16")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    global DEVICE
+    DEVICE = torch.device(args.device)
     warnings.filterwarnings("ignore")
     configs = args.configs or (["small"] if args.quick else ["small", "paper"])
-    variants = ["dt", "defog", "defog_hf", "defog_mask", "odt", "odefog"]
+    if args.rss:
+        return rss_child(args.rss) if args.rss != "report" else rss_report(args.threads)
+    variants = args.variants or ["dt", "defog", "defog_fused", *FAST, "odt", "odefog"]
     for config in configs:
         paper = config == "paper"
         repeats = args.repeats or (3 if args.quick or paper else 7)
         steps = args.steps or (1 if paper else (3 if args.quick else 10))
-        bench_training(config, variants if not paper else ["dt", "defog", "odt", "odefog"], repeats, steps)
-        bench_inference(config, repeats, 10 if paper else (30 if args.quick else 100))
+        bench_training(config, variants, repeats, steps)
+        if not args.no_inference:
+            bench_inference(config, repeats, 10 if paper else (30 if args.quick else 100))
+
+
+def rss_child(precision):
+    """20 paper-size DeFog steps in this process; prints the peak RSS (MiB)."""
+    warnings.filterwarnings("ignore")
+    name = {"fp32": "defog_fused", "bf16": "defog_bf16"}[precision]
+    torch.manual_seed(0)
+    step = make_variant(name, CONFIGS["paper"])
+    td = batch(CONFIGS["paper"]["batch"])
+    for _ in range(20):
+        step(td)
+    print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+
+
+def rss_report(threads):
+    print("\n[peak RSS] 20 paper-size DeFog steps (DTLoss), one process each")
+    out = {}
+    for precision in ("fp32", "bf16"):
+        res = subprocess.run([sys.executable, __file__, "--rss", precision, "--threads", str(threads)],
+                             capture_output=True, text=True, check=True)
+        out[precision] = float(res.stdout.strip().splitlines()[-1])
+        print(f"  {precision}: {out[precision]:.0f} MiB")
+    return out
 
 
 if __name__ == "__main__":

@@ -3,8 +3,9 @@
 ``device``: ``"auto"`` (CUDA if available, else CPU), ``"cpu"``, ``"cuda"``, ``"cuda:N"`` or
 ``"mps"``. ``precision``: ``"fp32"``, ``"bf16"`` (autocast to bfloat16 with fp32 master weights,
 optimiser state and loss reductions) or ``"auto"`` (the fastest one that passes the parity tests
-on that device: bf16 on CUDA with bf16 support and on CPUs with AMX-BF16 for models of hidden
-size >= 256, fp32 otherwise; see BENCHMARKS.md for the measurements behind the rule).
+on that device: bf16 on CUDA with bf16 support and on CPUs with AMX-BF16, where it measured
+faster at every model size from the small presets' 64-wide model to the paper's, fp32
+otherwise; see BENCHMARKS.md for the measurements behind the rule).
 """
 from __future__ import annotations
 
@@ -18,8 +19,9 @@ from ._validation import PRECISIONS, check_device_name, check_precision
 __all__ = ["DEVICES", "PRECISIONS", "resolve_device", "resolve_precision", "autocast", "cpu_has_amx_bf16"]
 
 DEVICES = ("auto", "cpu", "cuda", "cuda:N", "mps")
-# below this width, bf16 autocast does not pay for its casts on CPU (measured, BENCHMARKS.md)
-_CPU_BF16_MIN_HIDDEN = 256
+# below this width bf16 autocast would not pay for its casts on CPU; with the bf16 residual
+# stream of the fast trunk it pays from the smallest preset on (BENCHMARKS.md)
+_CPU_BF16_MIN_HIDDEN = 0
 
 
 def resolve_device(name: str = "auto") -> torch.device:
@@ -61,7 +63,7 @@ def resolve_precision(precision: str, device: torch.device, hidden: Optional[int
         return precision
     if device.type == "cuda":
         return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
-    if device.type == "cpu" and cpu_has_amx_bf16() and hidden is not None and hidden >= _CPU_BF16_MIN_HIDDEN:
+    if device.type == "cpu" and cpu_has_amx_bf16() and (hidden is None or hidden >= _CPU_BF16_MIN_HIDDEN):
         return "bf16"
     return "fp32"
 

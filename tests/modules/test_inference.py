@@ -183,3 +183,35 @@ def test_wrapper_errors():
         DeFogInferenceWrapper(_policy(), context_len=K, env_keys={"foo": "bar"})
     with pytest.raises(TypeError, match="DeFogActor"):
         DeFogInferenceWrapper(torch.nn.Linear(2, 2), context_len=K)
+
+
+def test_fast_path_and_active_rows_match_the_full_policy():
+    """The eval fast path (last block for the current slot only, the policy's own distribution
+    module) gives the full policy's actions; ``active`` computes some sub-envs only."""
+    import torch
+    from tensordict import TensorDict
+
+    from torchrl_defog.modules import DeFogInferenceWrapper, OnlineDeFogActor, make_defog_policy
+
+    cfg = OnlineDeFogActor.default_config()
+    cfg.n_embd, cfg.n_layer, cfg.n_head, cfg.n_inner = 32, 2, 2, 64
+    torch.manual_seed(0)
+    policy = make_defog_policy(OnlineDeFogActor(4, 2, cfg)).eval()
+    fast = DeFogInferenceWrapper(policy, context_len=5)
+    slow = DeFogInferenceWrapper(policy, context_len=5)
+    slow._fast = None
+    assert fast._fast is not None
+    g = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        for t in range(9):
+            td = TensorDict({"observation": torch.randn(6, 4, generator=g), "return_to_go": torch.full((6, 1), 50.0),
+                             "drop_span": torch.randint(0, 3, (6, 1), generator=g),
+                             "step_count": torch.full((6, 1), t if t < 7 else t - 7)}, [6])
+            if t == 4:
+                fast.active = torch.tensor([True, False, True, True, False, True])
+            a_fast = fast(td.clone())["action"]
+            a_slow = slow(td.clone())["action"]
+            live = fast.active if fast.active is not None else torch.ones(6, dtype=torch.bool)
+            torch.testing.assert_close(a_fast[live], a_slow[live], atol=1e-5, rtol=1e-5)
+            assert (a_fast[~live] == 0).all()
+    fast.active = None

@@ -332,11 +332,16 @@ def _run_group(policy, env_id, group, processes, seed, target_return, max_steps,
                 bar.update(int(newly.sum()))
             if bool(finished.all()):
                 break
-            if set_active is not None and bool(newly.any()):
-                set_active((~finished).numpy())
+            if bool(newly.any()):
+                if set_active is not None:
+                    set_active((~finished).numpy())
+                if hasattr(policy, "active"):  # DeFogInferenceWrapper: compute live episodes only
+                    policy.active = ~finished
             td = td_next
         if bar is not None and not bool(finished.all()):
             bar.update(int((~finished).sum()))
     finally:
+        if hasattr(policy, "active"):
+            policy.active = None
         env.close()
     return {job: (float(returns[i]), int(lengths[i])) for i, job in enumerate(group)}

@@ -61,6 +61,19 @@ class _DeFogActorBase(nn.Module):
     def _build_heads(self, action_dim: int, device) -> None:
         raise NotImplementedError
 
+    def _heads(self, hidden: torch.Tensor):
+        raise NotImplementedError
+
+    def forward_at(self, observation, action, return_to_go, drop_span=None, timestep=None, mask=None, *,
+                   position: torch.Tensor):
+        """The action-distribution parameters at slot ``position`` (int64 ``[*batch]``) of each
+        context only (``forward(...)`` read at that slot, without aux outputs), computing the
+        last block for that one state token: one action per env step."""
+        hidden = self.transformer.state_features_at(
+            observation, action, return_to_go, drop_span, timestep, mask, position=position
+        )
+        return self._heads(hidden)
+
     def _features(self, observation, action, return_to_go, drop_span, timestep, mask):
         """State-token features and, with aux heads, next (normalised) state / rtg predictions."""
         x = self.transformer.tokens(observation, action, return_to_go, drop_span, timestep, mask)
@@ -136,8 +149,11 @@ class DeFogActor(_DeFogActorBase):
         mask: torch.Tensor | None = None,
     ) -> torch.Tensor | tuple[torch.Tensor, ...]:
         hidden, aux = self._features(observation, action, return_to_go, drop_span, timestep, mask)
-        out = self.action_layer(hidden).float()
+        out = self._heads(hidden)
         return (out, *aux) if aux else out
+
+    def _heads(self, hidden: torch.Tensor) -> torch.Tensor:
+        return self.action_layer(hidden).float()
 
 
 class OnlineDeFogActor(_DeFogActorBase):
@@ -183,10 +199,13 @@ class OnlineDeFogActor(_DeFogActorBase):
         mask: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, ...]:
         hidden, aux = self._features(observation, action, return_to_go, drop_span, timestep, mask)
+        return (*self._heads(hidden), *aux)
+
+    def _heads(self, hidden: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         mu = self.action_layer_mean(hidden).float()
         log_std = torch.tanh(self.action_layer_logstd(hidden).float())
         log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (log_std + 1.0)
-        return (mu, log_std.exp(), *aux)
+        return mu, log_std.exp()
 
 
 _ARGS = ("observation", "action", "return_to_go", "drop_span", "timestep", "mask")

@@ -13,12 +13,33 @@ from .actors import _ARGS, _DeFogActorBase
 __all__ = ["DeFogInferenceWrapper"]
 
 
+def _fast_path(policy: TensorDictModuleBase, net_module: TensorDictModule):
+    """``(net TensorDictModule, probabilistic module)`` when ``policy`` is exactly the
+    actor-then-distribution sequence :func:`make_defog_policy` builds (then one action per step
+    needs the net at the current slot only), else ``None``."""
+    from tensordict.nn import ProbabilisticTensorDictModule, ProbabilisticTensorDictSequential
+
+    if not isinstance(policy, ProbabilisticTensorDictSequential):
+        return None
+    modules = list(policy.module)
+    if len(modules) != 2 or modules[0] is not net_module or not isinstance(modules[1], ProbabilisticTensorDictModule):
+        return None
+    prob = modules[1]
+    if not set(prob.in_keys) <= set(net_module.out_keys):
+        return None
+    return net_module, prob
+
+
 def _policy_arg_keys(policy: TensorDictModuleBase) -> tuple[dict[str, NestedKey], _DeFogActorBase]:
     """(forward-argument name -> tensordict key, actor) of the DeFog actor inside ``policy``."""
+    return _find_net(policy)[:2]
+
+
+def _find_net(policy: TensorDictModuleBase):
     for module in policy.modules():
         if isinstance(module, TensorDictModule) and isinstance(module.module, _DeFogActorBase):
             kwargs = module._kwargs or _ARGS[: len(module.in_keys)]
-            return dict(zip(kwargs, module.in_keys)), module.module
+            return dict(zip(kwargs, module.in_keys)), module.module, module
     raise TypeError(
         "policy must contain a TensorDictModule around a DeFogActor / OnlineDeFogActor "
         f"(e.g. built by make_defog_policy), got {type(policy).__name__}."
@@ -49,6 +70,13 @@ class DeFogInferenceWrapper(TensorDictModuleBase):
 
     The context is state of the wrapper (not of the tensordict), so one wrapper serves one
     batched env at a time; :meth:`reset` clears it, and a change of batch size re-allocates it.
+
+    Speed: with a policy built by :func:`make_defog_policy` in eval mode, the net computes the
+    current slot's state token only in its last block (``forward_at``) and the policy's own
+    distribution module turns it into the action (same interaction type, same values up to
+    float rounding). ``wrapper.active`` (bool ``[N]`` or ``None``) restricts the computation to
+    those sub-envs (the others get zero actions; contexts are kept for all): the drop-rate sweep
+    sets it to the episodes still being counted.
 
     Args:
         policy (TensorDictModuleBase): a DeFog policy, e.g. from
@@ -96,7 +124,10 @@ class DeFogInferenceWrapper(TensorDictModuleBase):
             raise ValueError(f"context_len must be >= 1, got {context_len}.")
         self.policy = policy
         self.context_len = int(context_len)
-        self.policy_keys, net = _policy_arg_keys(policy)
+        self.policy_keys, net, net_module = _find_net(policy)
+        self._net = net
+        self._fast = _fast_path(policy, net_module)
+        self.active = None
         self.action_dim = net.transformer.action_dim
         for arg in ("observation", "action", "return_to_go"):
             if arg not in self.policy_keys:
@@ -116,6 +147,32 @@ class DeFogInferenceWrapper(TensorDictModuleBase):
         self.in_keys = list(self.env_keys.values())
         self.out_keys = [out_action_key]
         self.reset()
+
+    def _act(self, policy_in: TensorDict, rows: torch.Tensor, pos: torch.Tensor, n: int) -> torch.Tensor:
+        active = self.active
+        if active is not None:  # compute the sub-envs that still count only
+            active = torch.as_tensor(active, dtype=torch.bool, device=rows.device).reshape(n)
+            sel = active.nonzero().squeeze(-1)
+            if sel.numel() == n:
+                active = None
+        if self._fast is None or self._net.training:
+            out = self.policy(policy_in if active is None else policy_in[sel]).get(self.out_action_key)
+            picked = out[rows, pos] if active is None else out[torch.arange(sel.numel(), device=rows.device), pos[sel]]
+        else:
+            # the net for the current slot only, then the policy's own distribution module
+            # (interaction type, bounds and spec as in the full policy)
+            net_module, prob = self._fast
+            td = policy_in if active is None else policy_in[sel]
+            p = pos if active is None else pos[sel]
+            args = {arg: td.get(key) for arg, key in self.policy_keys.items()}
+            params = self._net.forward_at(**args, position=p)
+            params = params if isinstance(params, tuple) else (params,)
+            dist_in = TensorDict(dict(zip(net_module.out_keys, params)), batch_size=[td.shape[0]])
+            picked = prob(dist_in).get(self.out_action_key)
+        if active is None:
+            return picked
+        action = torch.zeros(n, *picked.shape[1:], dtype=picked.dtype, device=picked.device)
+        return action.index_put((sel,), picked)
 
     def reset(self) -> None:
         """Forgets every sub-env's context."""
@@ -196,8 +253,7 @@ class DeFogInferenceWrapper(TensorDictModuleBase):
         )
         if "mask" in self.policy_keys:
             policy_in.set(self.policy_keys["mask"], mask)
-        out = self.policy(policy_in).get(self.out_action_key)
-        action = out[rows, pos]
+        action = self._act(policy_in, rows, pos, n)
         self._last = TensorDict({**ctx, "mask": mask, "position": pos}, batch_size=[n])
         ctx["action"] = ctx["action"].index_put((rows, pos), action.detach().to(ctx["action"].dtype))
         self._ctx, self._age = ctx, age

@@ -307,8 +307,10 @@ class DropSpanDecisionTransformer(DecisionTransformer):
         drop_span: torch.Tensor | None = None,
         timestep: torch.Tensor | None = None,
         mask: torch.Tensor | None = None,
+        position: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """Trunk outputs for all tokens, ``[*batch, K, 3, n_embd]`` in order (rtg, state, action)."""
+        """Trunk outputs for all tokens, ``[*batch, K, 3, n_embd]`` in order (rtg, state, action)
+        (with ``position``: see :meth:`state_features_at`)."""
         self._check_inputs(observation, action, return_to_go, drop_span, timestep, mask)
         batch_shape, K = observation.shape[:-2], observation.shape[-2]
         s = self.embed_state(self.normalize_observation(observation))
@@ -330,14 +332,38 @@ class DropSpanDecisionTransformer(DecisionTransformer):
         x = torch.stack((g, s, a), dim=-2).reshape(-1, 3 * K, self.hidden_size)
         x = self.embed_ln(x)
         token_mask = None if mask is None else mask.reshape(-1, K).repeat_interleave(3, dim=-1)
-        if self.fast_trunk:
-            x = self._trunk(x, token_mask)
-        else:
-            attention_mask = None if token_mask is None else token_mask.long()
-            x = self.transformer(inputs_embeds=x, attention_mask=attention_mask)["last_hidden_state"]
-        return x.reshape(*batch_shape, K, 3, self.hidden_size)
+        if position is not None:  # only the state token of slot ``position`` (per sequence)
+            query = 3 * position.reshape(-1) + 1
+            if self.fast_trunk and not self.training:
+                return self._trunk(x, token_mask, query).reshape(*batch_shape, self.hidden_size)
+            rows = torch.arange(x.shape[0], device=x.device)
+            return self._full_trunk(x, token_mask)[rows, query].reshape(*batch_shape, self.hidden_size)
+        return self._full_trunk(x, token_mask).reshape(*batch_shape, K, 3, self.hidden_size)
 
-    def _trunk(self, x: torch.Tensor, token_mask: torch.Tensor | None) -> torch.Tensor:
+    def _full_trunk(self, x: torch.Tensor, token_mask: torch.Tensor | None) -> torch.Tensor:
+        if self.fast_trunk:
+            return self._trunk(x, token_mask)
+        attention_mask = None if token_mask is None else token_mask.long()
+        return self.transformer(inputs_embeds=x, attention_mask=attention_mask)["last_hidden_state"]
+
+    def state_features_at(
+        self,
+        observation: torch.Tensor,
+        action: torch.Tensor,
+        return_to_go: torch.Tensor,
+        drop_span: torch.Tensor | None = None,
+        timestep: torch.Tensor | None = None,
+        mask: torch.Tensor | None = None,
+        *,
+        position: torch.Tensor,
+    ) -> torch.Tensor:
+        """The state-token feature of slot ``position`` (int64 ``[*batch]``) of each context,
+        ``[*batch, n_embd]``: ``forward(...)[..., position, :]`` computed for that token only in
+        the last block (in eval mode on the fast trunk), which is what one action per env step
+        needs (:class:`~torchrl_defog.modules.DeFogInferenceWrapper`)."""
+        return self.tokens(observation, action, return_to_go, drop_span, timestep, mask, position=position)
+
+    def _trunk(self, x: torch.Tensor, token_mask: torch.Tensor | None, query: torch.Tensor | None = None) -> torch.Tensor:
         """GPT-2's forward (pre-LN blocks, learned positions) on ``self.transformer``'s parameters.
 
         Functional: the same parameters and the same math as ``GPT2Model.forward`` (tested), in
@@ -351,6 +377,10 @@ class DropSpanDecisionTransformer(DecisionTransformer):
 
         Module hooks registered on ``self.transformer`` or its submodules do not fire here (they
         are not called); build with ``fast_trunk=False`` for HF's forward where they do.
+
+        ``query`` (int64 ``[B]``, eval only): return ``[B, h]``, the output of token
+        ``query[b]`` of each sequence only; the last block then computes that token's query,
+        attention and MLP alone (keys and values of all tokens are still needed).
         """
         gpt = self.transformer
         B, T, h = x.shape
@@ -377,7 +407,10 @@ class DropSpanDecisionTransformer(DecisionTransformer):
                 eye = torch.eye(T, dtype=torch.bool, device=x.device)
                 causal = torch.ones(T, T, dtype=torch.bool, device=x.device).tril()
                 allowed = (causal & (token_mask.bool().unsqueeze(-2) | eye)).unsqueeze(1)
-            for block in gpt.h:
+            blocks = list(gpt.h)
+            if query is not None:
+                blocks, last = blocks[:-1], blocks[-1]
+            for block in blocks:
                 attn = block.attn
                 q, k, v = linear(norm(x, block.ln_1), attn.c_attn).split(h, dim=-1)
                 q, k, v = (t.view(B, T, -1, attn.head_dim).transpose(1, 2) for t in (q, k, v))
@@ -386,7 +419,27 @@ class DropSpanDecisionTransformer(DecisionTransformer):
                 mlp = block.mlp
                 m = mlp.act(linear(norm(x, block.ln_2), mlp.c_fc))
                 x = x + _dropout(linear(m, mlp.c_proj), mlp.dropout)
-            return norm(x, gpt.ln_f)
+            if query is None:
+                return norm(x, gpt.ln_f)
+            # the last block for one token per sequence (eval: no dropout)
+            attn, rows = last.attn, torch.arange(B, device=x.device)
+            w, b = cast(attn.c_attn.weight), cast(attn.c_attn.bias)
+            hx = norm(x, last.ln_1)
+            kv = torch.addmm(b[h:], hx.reshape(-1, h), w[:, h:]).view(B, T, 2 * h)
+            x_q = x[rows, query]  # [B, h]
+            q = torch.addmm(b[:h], hx[rows, query], w[:, :h])
+            k, v = kv.split(h, dim=-1)
+            q = q.view(B, 1, -1, attn.head_dim).transpose(1, 2)
+            k, v = (t.view(B, T, -1, attn.head_dim).transpose(1, 2) for t in (k, v))
+            keys = torch.arange(T, device=x.device)
+            allowed = keys.unsqueeze(0) <= query.unsqueeze(1)  # causal, [B, T]
+            if token_mask is not None:
+                allowed = allowed & (token_mask.bool() | (keys.unsqueeze(0) == query.unsqueeze(1)))
+            y = F.scaled_dot_product_attention(q, k, v, attn_mask=allowed.view(B, 1, 1, T), scale=attn.scaling)
+            x_q = x_q + linear(y.reshape(B, h), attn.c_proj)
+            mlp = last.mlp
+            x_q = x_q + linear(mlp.act(linear(norm(x_q, last.ln_2), mlp.c_fc)), mlp.c_proj)
+            return norm(x_q, gpt.ln_f)
 
     def forward(
         self,
