@@ -96,6 +96,33 @@ class RunConfig:
     finetune_train: Tuple[str, ...] = ("drop_span", "action_head")
     """What stays trainable in the freeze-trunk stage (paper Appendix C.3 variants)."""
 
+    # -- online stage (ODT-style finetuning in the env, after the offline stages) ---------------
+    online_steps: Optional[int] = None
+    """Online-stage gradient steps (None: no online stage). Every ``online_updates_per_rollout``
+    of them, the policy first collects ``online_rollouts`` whole trajectories in the env (with
+    ``FrameDropTransform`` at ``online_drop_rate``), which enter the trajectory replay buffer."""
+    online_updates_per_rollout: int = 300
+    """Gradient steps between two collections (ODT: 300)."""
+    online_rollouts: int = 1
+    """Trajectories collected per collection (ODT: 1)."""
+    online_buffer_size: int = 1000
+    """Trajectories in the online replay buffer (FIFO, seeded with the best offline ones; ODT: 1000)."""
+    online_target_return: Optional[float] = None
+    """Exploration return-to-go of the collecting policy (unscaled); None: ``online_target_scale``
+    times the best offline trajectory return (ODT conditions on twice the expert return)."""
+    online_target_scale: float = 2.0
+    """Multiple of the best offline return used when ``online_target_return`` is None."""
+    online_drop_rate: Optional[float] = None
+    """Drop rate of the collecting env and of the online buffer's train-time mask; None: the
+    main-stage ``drop_rate`` (method defog) or 0 (method dt: ODT without dropping)."""
+    online_lr: Optional[float] = None
+    """Learning rate of the online stage (None: ``lr``); a fresh AdamW over all parameters."""
+    online_env: Optional[str] = None
+    """Env stepped online (None: ``env``); its spaces must be the dataset's."""
+    online_frames_per_batch: int = 50
+    """Collector polling granularity (env steps per internal batch; at most this many steps of
+    the unfinished episode after the last collected trajectory are discarded)."""
+
     # -- evaluation ---------------------------------------------------------------------------
     target_return: float = 4000.0
     eval_drop_rates: Tuple[float, ...] = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
@@ -173,6 +200,7 @@ class RunConfig:
             )
         if self.rtg_scale <= 0:
             raise ValueError(f"rtg_scale must be > 0, got {self.rtg_scale!r}")
+        self._validate_online()
         for name in ("td3bc_policy_freq", "td3bc_hidden", "td3bc_batch_size"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
@@ -182,6 +210,36 @@ class RunConfig:
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         return self
+
+    def _validate_online(self) -> None:
+        if self.online_steps is not None:
+            if isinstance(self.online_steps, bool) or int(self.online_steps) < 1:
+                raise ValueError(
+                    f"online_steps must be a positive number of gradient steps (or None for no online "
+                    f"stage), got {self.online_steps!r}"
+                )
+            self.online_steps = int(self.online_steps)
+            if self.method not in ("defog", "dt"):
+                raise ValueError(f"an online stage needs method defog or dt, got {self.method!r}")
+        for name in ("online_updates_per_rollout", "online_rollouts", "online_buffer_size", "online_frames_per_batch"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        if self.online_target_return is not None:
+            self.online_target_return = float(self.online_target_return)  # `--set` passes text
+            if not self.online_target_return > 0:
+                raise ValueError(
+                    f"online_target_return (the exploration return-to-go) must be positive, got "
+                    f"{self.online_target_return!r}"
+                )
+        if not float(self.online_target_scale) > 0:
+            raise ValueError(f"online_target_scale must be positive, got {self.online_target_scale!r}")
+        if self.online_drop_rate is not None:
+            self.online_drop_rate = float(self.online_drop_rate)
+            check_rate(self.online_drop_rate, "online_drop_rate")
+        if self.online_lr is not None:
+            self.online_lr = float(self.online_lr)
+            if not self.online_lr > 0:
+                raise ValueError(f"online_lr must be > 0, got {self.online_lr!r}")
 
     # -- (de)serialisation --------------------------------------------------------------------
     def to_dict(self) -> Dict[str, Any]:

@@ -266,6 +266,12 @@ def train_run(
     optimizer = new_optimizer()
     finetune = cfg.method == "defog" and cfg.finetune_steps > 0
     total = cfg.steps + (cfg.finetune_steps if finetune else 0)
+    online = cfg.online_steps is not None
+    if online:
+        from .online import prepare_online_stage
+
+        online_setup = prepare_online_stage(cfg, data, stats, info, policy, loss, dist=dist, device=device)
+        offline_total, total = total, total + cfg.online_steps
     trainer = OfflineTrainer(
         loss, rb, optimizer, total_steps=total, scheduler=warmup_schedule(optimizer, cfg.warmup_steps),
         grad_clip=cfg.grad_clip, progress=progress and dist.is_main, distributed=dist.enabled,
@@ -300,6 +306,16 @@ def train_run(
                 extra_params=[p for n, p in loss.named_parameters() if n.endswith("log_alpha") and p.requires_grad],
             )
         )
+    if online:
+        # the model at the end of the offline stages: the "offline DeFog / DT" baseline of this run
+        def snapshot_offline(tr):
+            if tr.step == offline_total and tr.stage != "online" and dist.is_main:
+                save_checkpoint(out_dir / "offline.pt", payload("offline"))
+                if not finetune:
+                    save_checkpoint(out_dir / "main.pt", payload("main"))
+
+        trainer.register_op("pre_step", snapshot_offline)
+        trainer.register_hook(online_setup.hook(at_step=offline_total, logger=logger))
     trainer.register_hook(LogHook(logger, cfg.log_every))
     if cfg.eval_every and dist.is_main:
         from ..eval import evaluate_drop_rates
@@ -324,9 +340,11 @@ def train_run(
     extra = {"distributed": _check_ranks(policy, sampler)} if dist.enabled else {}
     if dist.is_main:
         save_checkpoint(out_dir / "final.pt", {**payload(), **extra})
-        if not finetune:
+        if not finetune and not online:
             save_checkpoint(out_dir / "main.pt", payload("main"))
     paths.update(final=out_dir / "final.pt", main=out_dir / "main.pt", logs=trainer.last_logs)
+    if online:
+        paths.update(offline=out_dir / "offline.pt", online=online_setup.summary())
     from .distributed import cleanup_distributed
 
     cleanup_distributed(dist)

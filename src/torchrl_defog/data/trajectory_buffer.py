@@ -1,0 +1,238 @@
+"""TrajectoryReplayBuffer: the Online Decision Transformer's replay of whole trajectories.
+
+ODT (Zheng, Zhang, Grover, ICML 2022) keeps a FIFO of whole trajectories, seeded with the best
+offline ones (sorted by return, so the worst seeds leave first), and appends every trajectory
+the policy collects online. A collected trajectory's return-to-go is relabelled in hindsight:
+the suffix sums of its true rewards, not the exploration target the policy was conditioned on.
+
+Here the FIFO serves the same frame-dropped ``[B, K]`` windows as the offline buffer: a
+:class:`~torchrl_defog.data.FrameDropSampler` (one drop mask over the whole buffer, re-drawn
+every ``update_interval`` batches and whenever the contents change) over a
+:class:`~torchrl_defog.data.FrameDropStorage` of the concatenated trajectories, wired in a
+TorchRL :class:`~torchrl.data.TensorDictReplayBuffer`. The sampler object lives as long as the
+buffer, so its generator, counters and mask are one state across content changes.
+"""
+from __future__ import annotations
+
+from typing import List, Optional, Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import TensorDictReplayBuffer
+from torchrl.data.replay_buffers.writers import ImmutableDatasetWriter
+
+from .sampler import FrameDropSampler
+from .storage import FrameDropStorage
+from .trajectories import TrajectoryIndex, add_trajectory_keys, check_flat_data
+
+__all__ = ["TrajectoryReplayBuffer", "BUFFER_KEYS", "relabel_return_to_go", "top_trajectories"]
+
+#: What a stored step holds (the keys a Decision Transformer window needs, and the done flags).
+BUFFER_KEYS = (
+    "observation", "action", "episode", "timestep", "return_to_go",
+    ("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated"),
+)
+
+
+def relabel_return_to_go(traj: TensorDictBase) -> TensorDictBase:
+    """``traj`` (one trajectory ``[L]``) with ``"return_to_go"`` recomputed from its true rewards
+    (undiscounted suffix sums, the step's own reward included) and ``"timestep"`` = ``0..L-1``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_defog.data.trajectory_buffer import relabel_return_to_go
+        >>> traj = TensorDict({("next", "reward"): torch.tensor([[1.], [2.], [3.]]),
+        ...                    "return_to_go": torch.full((3, 1), 7200.0)}, [3])  # the exploration target
+        >>> relabel_return_to_go(traj)["return_to_go"].squeeze(-1).tolist()
+        [6.0, 5.0, 3.0]
+    """
+    check_flat_data(traj, "trajectory")
+    n = traj.shape[0]
+    base = traj.exclude("return_to_go", "timestep")
+    index = TrajectoryIndex.from_starts(torch.zeros(n, dtype=torch.bool))  # one trajectory
+    return add_trajectory_keys(base, traj_key=None, index=index)
+
+
+def _split(data: TensorDictBase, index: TrajectoryIndex) -> List[TensorDictBase]:
+    return [data[int(s): int(s) + int(n)] for s, n in zip(index.starts.tolist(), index.lengths.tolist())]
+
+
+def top_trajectories(data: TensorDictBase, n: int) -> List[TensorDictBase]:
+    """The ``n`` trajectories of a flat dataset with the highest returns, in increasing order of
+    return (ODT's seeding of its online buffer: the worst seeds are evicted first)."""
+    index = TrajectoryIndex.from_data(data)
+    reward = data.get(("next", "reward")).reshape(-1).double()
+    csum = torch.cat([reward.new_zeros(1), reward.cumsum(0)])
+    returns = csum[index.starts + index.lengths] - csum[index.starts]
+    order = torch.argsort(returns, stable=True)[-int(n):]
+    trajs = _split(data, index)
+    return [trajs[i] for i in order.tolist()]
+
+
+class TrajectoryReplayBuffer:
+    """A FIFO of whole trajectories that samples frame-dropped ``[B, K]`` windows (ODT's replay).
+
+    Args:
+        capacity (int): trajectories kept (ODT: 1000); the oldest leave first.
+
+    Keyword Args:
+        context_len, batch_size: window length ``K`` and windows per batch.
+        drop_rate, update_interval, length_weighted, seed, device: see
+            :class:`~torchrl_defog.data.FrameDropSampler` (``drop_rate`` 0: no train-time dropping,
+            the ODT baseline). Trajectories are drawn in proportion to their length, as ODT does.
+
+    ``extend(trajectories)`` relabels each one's return-to-go from its rewards (hindsight), gives
+    it a fresh ``"episode"`` id, evicts the oldest beyond ``capacity`` and asks the sampler for a
+    new drop mask over the new contents. ``sample()`` is the TorchRL buffer's. ``state_dict()``
+    holds the contents as tensors (plain data, for ``weights_only`` checkpoints); the sampler's
+    own state is ``buffer.sampler.state_dict()`` (the trainer saves it as ``_sampler``).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_defog.data.trajectory_buffer import TrajectoryReplayBuffer
+        >>> def traj(length, r):
+        ...     return TensorDict({"observation": torch.randn(length, 4), "action": torch.zeros(length, 2),
+        ...                        ("next", "reward"): torch.full((length, 1), r)}, [length])
+        >>> rb = TrajectoryReplayBuffer(2, context_len=5, batch_size=3, drop_rate=0.5, seed=0)
+        >>> rb.extend([traj(10, 1.0), traj(8, 2.0), traj(12, 3.0)])  # the first one is evicted
+        1
+        >>> rb.num_trajectories, len(rb), rb.sample().shape
+        (2, 20, torch.Size([3, 5]))
+        >>> rb.trajectory(0)["return_to_go"][0].item()  # hindsight: 8 steps of reward 2
+        16.0
+    """
+
+    def __init__(
+        self,
+        capacity: int,
+        *,
+        context_len: int,
+        batch_size: int,
+        drop_rate=0.0,
+        update_interval: Optional[int] = 100,
+        length_weighted: bool = True,
+        seed: Optional[int] = None,
+        device=None,
+    ):
+        if isinstance(capacity, bool) or int(capacity) < 1:
+            raise ValueError(f"capacity (trajectories) must be >= 1, got {capacity!r}")
+        self.capacity = int(capacity)
+        self.batch_size = int(batch_size)
+        self.device = device
+        self.sampler = FrameDropSampler(
+            context_len, drop_rate=drop_rate, update_interval=update_interval,
+            length_weighted=length_weighted, seed=seed, device=device,
+        )
+        self._trajs: List[TensorDictBase] = []
+        self._next_id = 0
+        self._rb: Optional[TensorDictReplayBuffer] = None
+        self._template: Optional[TensorDictBase] = None
+
+    # -- contents ---------------------------------------------------------------------------
+    @property
+    def _sampler(self) -> FrameDropSampler:  # what OfflineTrainer.state_dict saves
+        return self.sampler
+
+    @property
+    def num_trajectories(self) -> int:
+        return len(self._trajs)
+
+    def __len__(self) -> int:
+        return sum(int(t.shape[0]) for t in self._trajs)
+
+    def trajectory(self, i: int) -> TensorDictBase:
+        """The ``i``-th stored trajectory (0: the oldest)."""
+        return self._trajs[i]
+
+    def returns(self) -> torch.Tensor:
+        """float64 ``[T]``: the return of every stored trajectory, oldest first."""
+        return torch.tensor([float(t.get(("next", "reward")).double().sum()) for t in self._trajs], dtype=torch.float64)
+
+    def _normalise(self, traj: TensorDictBase) -> TensorDictBase:
+        n = check_flat_data(traj, "trajectory")
+        if traj.get(("next", "reward"), None) is None:
+            raise KeyError("a trajectory needs its true rewards ('next', 'reward') to relabel its return-to-go")
+        traj = relabel_return_to_go(traj.exclude("episode"))
+        flags = {}
+        for key in (("next", "done"), ("next", "terminated"), ("next", "truncated")):
+            v = traj.get(key, None)
+            flags[key] = torch.zeros(n, 1, dtype=torch.bool) if v is None else v.reshape(n, 1).bool()
+        if traj.get(("next", "done"), None) is None:  # the last step ends the trajectory
+            flags[("next", "done")][-1] = True
+        out = TensorDict({}, [n])
+        for key in BUFFER_KEYS:
+            if key == "episode":
+                value = torch.full((n,), self._next_id, dtype=torch.int64)
+            elif key in flags:
+                value = flags[key]
+            else:
+                value = traj.get(key, None)
+                if value is None:
+                    raise KeyError(f"a trajectory lacks {key!r} (keys: {sorted(map(str, traj.keys(True, True)))})")
+            if self._template is not None:
+                ref = self._template.get(key)
+                if value.shape[1:] != ref.shape[1:]:
+                    raise ValueError(
+                        f"trajectory entry {key!r} has per-step shape {tuple(value.shape[1:])}, the buffer "
+                        f"holds {tuple(ref.shape[1:])}"
+                    )
+                value = value.to(ref.dtype)
+            out.set(key, value.cpu())
+        self._next_id += 1
+        if self._template is None:
+            self._template = out[:1].clone()
+        return out
+
+    def extend(self, trajectories: Sequence[TensorDictBase]) -> int:
+        """Append whole trajectories (hindsight-relabelled); returns how many old ones left."""
+        new = [self._normalise(t) for t in trajectories]
+        if not new:
+            return 0
+        self._trajs.extend(new)
+        evicted = max(len(self._trajs) - self.capacity, 0)
+        if evicted:
+            self._trajs = self._trajs[evicted:]
+        self._rebuild()
+        self.sampler.request_redraw()  # one mask over the new contents
+        return evicted
+
+    def _rebuild(self) -> None:
+        data = torch.cat(self._trajs, 0)
+        storage = FrameDropStorage(data, device="cpu" if self.device is None else self.device)
+        self.sampler.extend(None)  # trajectory boundaries recomputed at the next sample
+        self._rb = TensorDictReplayBuffer(
+            storage=storage, sampler=self.sampler, writer=ImmutableDatasetWriter(), batch_size=self.batch_size,
+        )
+        self.sampler.prepare(storage)
+
+    def sample(self) -> TensorDictBase:
+        if self._rb is None:
+            raise RuntimeError("the trajectory buffer is empty: extend() it first")
+        return self._rb.sample()
+
+    # -- state ------------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        if not self._trajs:
+            return {"data": None, "lengths": [], "next_id": self._next_id}
+        data = torch.cat(self._trajs, 0)
+        return {
+            "data": data.to_dict(),
+            "lengths": [int(t.shape[0]) for t in self._trajs],
+            "next_id": self._next_id,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self._next_id = int(state["next_id"])
+        if state["data"] is None:
+            self._trajs, self._rb = [], None
+            return
+        lengths = [int(n) for n in state["lengths"]]
+        data = TensorDict.from_dict(state["data"], batch_size=[sum(lengths)])
+        self._trajs, start = [], 0
+        for n in lengths:
+            self._trajs.append(data[start: start + n])
+            start += n
+        self._template = self._trajs[0][:1].clone()
+        self._rebuild()
