@@ -154,3 +154,20 @@ def test_cli_online_steps_errors(tmp_path):
         r = subprocess.run(cmd + extra, capture_output=True, text=True, timeout=120)
         assert r.returncode == 2, r.stderr
         assert "defog train: error:" in r.stderr and "online" in r.stderr
+
+
+def test_ondefog_example_runs(tiny_dataset_root):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[2] / "examples" / "ondefog_mujoco.py"
+    spec = importlib.util.spec_from_file_location("ondefog_mujoco_example", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # dataclasses resolve annotations through it
+    spec.loader.exec_module(mod)
+    out = mod.main(["--level", "medium", "--data-root", str(tiny_dataset_root), "--steps", "4",
+                    "--online-iters", "2", "--updates-per-iter", "2", "--batch-size", "4", "--hidden", "16",
+                    "--n-layer", "1", "--context-len", "5", "--eval-rates", "0,0.8", "--eval-episodes", "1",
+                    "--max-steps", "20"])
+    assert [r["drop_rate"] for r in out["after"].summary()] == [0.0, 0.8]
+    assert 2 <= out["env_steps"] <= 40
