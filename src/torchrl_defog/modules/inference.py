@@ -9,6 +9,7 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from tensordict.utils import NestedKey
 
 from .actors import _ARGS, _DeFogActorBase
+from ..deploy.context import push_context, record_action
 
 __all__ = ["DeFogInferenceWrapper"]
 
@@ -216,7 +217,6 @@ class DeFogInferenceWrapper(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         batch_shape = tensordict.batch_size
         n = batch_shape.numel()
-        K = self.context_len
         current = {}
         for arg, key in self.env_keys.items():
             value = tensordict.get(key, None)
@@ -234,28 +234,17 @@ class DeFogInferenceWrapper(TensorDictModuleBase):
         device = current["observation"].device
         if self._ctx is None or self._age.shape[0] != n:
             self._allocate(current, n, device)
-        age = torch.where(start, torch.zeros_like(self._age), self._age)
-        full = age >= K
+        # the context logic shared with DeFogController (torchrl_defog.deploy.context)
+        ctx, age, pos, mask = push_context(self._ctx, self._age, start, current)
         rows = torch.arange(n, device=device)
-        pos = age.clamp(max=K - 1)
-        roll = bool(full.any())
-        ctx = {}
-        for arg, buf in self._ctx.items():
-            if roll:
-                shifted = buf.roll(-1, dims=1)
-                buf = torch.where(full.view(n, *([1] * (buf.ndim - 1))), shifted, buf)
-            value = current[arg] if arg != "action" else torch.zeros_like(buf[:, 0])
-            ctx[arg] = buf.index_put((rows, pos), value.to(buf.dtype))
-        age = age + 1
-        mask = torch.arange(K, device=device) < age.unsqueeze(-1)
         policy_in = TensorDict(
-            {self.policy_keys[arg]: value for arg, value in ctx.items()}, batch_size=[n, K]
+            {self.policy_keys[arg]: value for arg, value in ctx.items()}, batch_size=[n, self.context_len]
         )
         if "mask" in self.policy_keys:
             policy_in.set(self.policy_keys["mask"], mask)
         action = self._act(policy_in, rows, pos, n)
         self._last = TensorDict({**ctx, "mask": mask, "position": pos}, batch_size=[n])
-        ctx["action"] = ctx["action"].index_put((rows, pos), action.detach().to(ctx["action"].dtype))
+        ctx["action"] = record_action(ctx["action"], pos, action.detach())
         self._ctx, self._age = ctx, age
         tensordict.set(self.out_action_key, action.reshape(*batch_shape, *action.shape[1:]))
         return tensordict
