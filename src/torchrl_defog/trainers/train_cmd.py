@@ -75,4 +75,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"interrupted: checkpoint saved to {out['checkpoint']} (continue with --resume)")
         return 130
     print(f"trained {cfg.method} on {cfg.dataset_id}: final model {out['final']}")
+    if "online" in out:
+        o = out["online"]
+        print(f"online stage: {o['collections']} collections, {o['env_steps']} env steps at drop rate "
+              f"{o['drop_rate']:g}, exploration return-to-go {o['target_return']:.0f}; offline model {out['offline']}")
     return 0
