@@ -20,6 +20,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--target-return", type=float, default=None, help="default: the checkpoint's")
     p.add_argument("--out", default="eval", help="output directory")
+    p.add_argument("--workers", type=int, default=None,
+                   help="processes stepping the envs (default: as many as measured faster; same results for any N)")
+    p.add_argument("--device", default="cpu", help="where the policies run (cpu, cuda, cuda:N, auto)")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -81,7 +84,7 @@ def check_agent_env(agent, env: str) -> None:
 
 
 def evaluate_checkpoints(specs, *, drop_rates, episodes, max_steps, seed, target_return, out, progress=True,
-                         markov=None, env=None):
+                         markov=None, env=None, workers=None, device="cpu"):
     from ..trainers.recipe import load_agent
     from .plot import plot_drop_curves
     from .sweep import evaluate_drop_rates
@@ -91,13 +94,17 @@ def evaluate_checkpoints(specs, *, drop_rates, episodes, max_steps, seed, target
     for spec in specs:
         name, _, path = spec.rpartition("=")
         agent = load_agent(path, name=name or None)
+        if str(device) != "cpu":
+            from ..devices import resolve_device
+
+            agent.policy.to(resolve_device(str(device)))
         agent_env = env or agent.cfg.env
         check_agent_env(agent, agent_env)
         conds = drop_rates if markov is None else [markov_with_rate(r, markov) for r in drop_rates]
         sweep = evaluate_drop_rates(
             agent.inference, agent_env, drop_rates=conds, episodes=episodes, seed=seed,
             target_return=target_return or agent.cfg.target_return, max_steps=max_steps,
-            agent=agent.name, progress=progress,
+            agent=agent.name, progress=progress, workers=workers,
         )
         stem = agent.name.replace("/", "_")
         sweep.to_json(out / f"{stem}.json")
@@ -115,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
             args.checkpoints, drop_rates=rates, episodes=args.episodes, max_steps=args.max_steps,
             seed=args.seed, target_return=args.target_return, out=args.out,
             progress=not args.no_progress, markov=None if args.markov is None else float(args.markov),
-            env=args.env,
+            env=args.env, workers=args.workers, device=args.device,
         )
     except (ValueError, FileNotFoundError) as err:
         print(f"defog eval: error: {err}", file=sys.stderr)

@@ -75,15 +75,16 @@ class PixelDropSpanDecisionTransformer(DropSpanDecisionTransformer):
         # the parent embeds the encoder's features as the state token; no extra linear map
         self.embed_state = nn.Identity()
 
-    def tokens(self, observation, action, return_to_go, drop_span=None, timestep=None, mask=None):
-        """Trunk outputs ``[*batch, K, 3, n_embd]``; ``observation`` is ``[*batch, K, C, H, W]``."""
+    def tokens(self, observation, action, return_to_go, drop_span=None, timestep=None, mask=None, position=None):
+        """Trunk outputs ``[*batch, K, 3, n_embd]``; ``observation`` is ``[*batch, K, C, H, W]``
+        (``position``: the state token of that slot only, see ``state_features_at``)."""
         if observation.ndim < 4 or tuple(observation.shape[-3:]) != self.frame_shape:
             raise ValueError(
                 f"observation must be [*batch, K, {', '.join(map(str, self.frame_shape))}] frames, "
                 f"got shape {tuple(observation.shape)}."
             )
         features = self.frame_encoder(observation)
-        return super().tokens(features, action, return_to_go, drop_span, timestep, mask)
+        return super().tokens(features, action, return_to_go, drop_span, timestep, mask, position=position)
 
 
 class DiscreteDeFogActor(_DeFogActorBase):
@@ -140,7 +141,10 @@ class DiscreteDeFogActor(_DeFogActorBase):
 
     def forward(self, observation, action, return_to_go, drop_span=None, timestep=None, mask=None):
         hidden, _ = self._features(observation, action, return_to_go, drop_span, timestep, mask)
-        return self.action_layer(hidden)
+        return self._heads(hidden)
+
+    def _heads(self, hidden):
+        return self.action_layer(hidden).float()
 
 
 def make_discrete_defog_policy(
