@@ -19,6 +19,7 @@ SUBCOMMANDS: dict[str, str] = {
     "render": "torchrl_defog.eval.render_cmd",
     "convert": "torchrl_defog.convert",
     "quickstart": "torchrl_defog.quickstart",
+    "export": "torchrl_defog.deploy.export_cmd",
 }
 
 

@@ -9,7 +9,6 @@ state is a tuple of tensors: the same code runs eagerly here and in the file
 """
 from __future__ import annotations
 
-import math
 import warnings
 from pathlib import Path
 from typing import Optional, Sequence, Union
@@ -142,89 +141,23 @@ def _policy_parts(policy):
     return net, "drop_span" in keys, "timestep" in keys, "mask" in keys, low, high
 
 
-class DeFogController:
-    """Streaming DeFog control: torch tensors in, actions out, the K-step context kept inside.
+class _Streaming:
+    """Input checks, single / batched handling and the step loop shared by
+    :class:`DeFogController` (eager :class:`DeFogStep`) and
+    :class:`~torchrl_defog.deploy.ExportedPolicy` (the exported file). Subclasses set
+    ``obs_dim``, ``act_dim``, ``context_len``, ``max_drop_span``, ``device``, ``nonfinite`` and
+    implement ``_initial_state(n)`` and ``_step(*inputs, *state)``."""
 
-    One robot: ``reset(obs [obs_dim], target_return)``, then ``act(obs [obs_dim] or None, reward)``
-    returns ``[act_dim]``. ``N`` robots: ``reset(obs [N, obs_dim], target)`` and ``act(obs
-    [N, obs_dim], reward [N], delivered=mask [N])`` returns ``[N, act_dim]`` (rows where
-    ``delivered`` is ``False`` are lost frames; their observation values are ignored).
-
-    - ``None`` (or ``delivered=False``): the frame was lost; the controller repeats the held
-      observation and return-to-go and the drop span grows, exactly as
-      :class:`~torchrl_defog.envs.FrameDropTransform` does in an env (tested action for action
-      against :class:`~torchrl_defog.modules.DeFogInferenceWrapper` in such an env).
-    - ``age=a`` (int or int64 ``[N]``): the frame passed is ``a`` steps old (the newest that
-      arrived); its drop span is ``a``, its return-to-go the one of step ``t - a``. A frame older
-      than the one already held is ignored (as a lost one). See :class:`DeFogStep`.
-    - ``reward``: the true reward of the previous action. Rewards are assumed to arrive at every
-      step (they are the robot's own measurement; the frame is what the link loses): the
-      cumulative reward stays true, the return-to-go the model sees is the held one.
-
-    Bad input: a wrong observation size, a negative age, an age above the elapsed steps or a
-    reward of the wrong shape raise ``ValueError`` naming the value and what was expected. A
-    frame with NaN/inf is, by default (``nonfinite="drop"``), treated as lost (counted in
-    ``nonfinite_frames``, one warning); ``nonfinite="raise"`` raises instead. An age above
-    ``max_drop_span`` is accepted: the span is clamped to the table's last row, as the model does
-    for long blackouts, and the return-to-go is the one ``max_drop_span`` steps back (counted in
-    ``clamped_ages``). ``act`` before ``reset`` raises ``RuntimeError``.
-
-    Examples:
-        >>> import torch
-        >>> from torchrl_defog.modules import DeFogActor, make_defog_policy
-        >>> from torchrl_defog.deploy import DeFogController
-        >>> cfg = DeFogActor.default_config()
-        >>> cfg.n_embd, cfg.n_layer, cfg.n_head, cfg.n_inner = 32, 1, 1, 64
-        >>> ctrl = DeFogController(make_defog_policy(DeFogActor(4, 2, cfg, max_drop_span=20)), context_len=5)
-        >>> a = ctrl.reset(torch.zeros(4), target_return=100.0)  # step 0's action
-        >>> a = ctrl.act(torch.randn(4), reward=1.0)
-        >>> a = ctrl.act(None, reward=1.0)          # lost frame: span 1
-        >>> a = ctrl.act(torch.randn(4), 0.5, age=1)  # a late frame: one step old
-        >>> a.shape, ctrl.drop_span.tolist()
-        (torch.Size([2]), [1])
-    """
-
-    def __init__(self, policy, *, context_len: int, device: Union[str, torch.device, None] = None,
-                 nonfinite: str = "drop", env: Optional[str] = None, method: Optional[str] = None):
+    def _init_streaming(self, nonfinite: str) -> None:
         if nonfinite not in ("drop", "raise"):
             raise ValueError(f"nonfinite must be 'drop' or 'raise', got {nonfinite!r}.")
-        net, span, ts, mask, low, high = _policy_parts(policy)
-        self.device = torch.device(device) if device is not None else next(net.parameters()).device
-        self.step_module = DeFogStep(net, context_len=context_len, drop_span=span, timestep=ts, mask=mask,
-                                     low=low, high=high).to(self.device).eval()
-        self.obs_dim, self.act_dim = self.step_module.obs_dim, self.step_module.act_dim
-        self.context_len, self.max_drop_span = self.step_module.context_len, self.step_module.max_drop_span
         self.nonfinite = nonfinite
-        self.env, self.method = env, method
         self.nonfinite_frames = 0
         self.clamped_ages = 0
         self._state: Optional[tuple] = None
         self._single = False
         self._warned = False
 
-    @classmethod
-    def from_checkpoint(cls, path: Union[str, Path], *, device=None, env: Optional[str] = None,
-                        obs_dim: Optional[int] = None, **kwargs) -> "DeFogController":
-        """A controller for the policy in a training checkpoint (``final.pt``, ``main.pt``, ...),
-        loaded with :func:`~torchrl_defog.trainers.checkpoint.load_checkpoint` (weights only).
-        ``env`` / ``obs_dim``, if given, must match the checkpoint's (else ``ValueError`` naming
-        both: a checkpoint trained for another env)."""
-        from ..trainers.recipe import load_agent
-
-        agent = load_agent(path)
-        cfg = agent.cfg
-        if cfg.method.startswith("td3bc"):
-            raise ValueError(f"{path}: method {cfg.method!r} keeps no context; DeFogController runs "
-                             "DeFog / DT checkpoints.")
-        if env is not None and str(env).lower() != str(cfg.env).lower():
-            raise ValueError(f"{path} is a checkpoint for env {cfg.env!r}, expected {env!r}.")
-        if obs_dim is not None and int(obs_dim) != int(agent.stats.obs_dim):
-            raise ValueError(f"{path} expects observations of size {int(agent.stats.obs_dim)} "
-                             f"(env {cfg.env!r}), got obs_dim={obs_dim}.")
-        ctrl = cls(agent.policy, context_len=cfg.context_len, device=device, env=cfg.env, method=cfg.method,
-                   **kwargs)
-        ctrl.target_return = float(cfg.target_return)
-        return ctrl
 
     # -- input checks ---------------------------------------------------------------------------
     def _obs(self, observation, n: Optional[int]) -> torch.Tensor:
@@ -284,7 +217,7 @@ class DeFogController:
         target = self._per_robot("target_return", target_return, n, torch.float32)
         if not bool(torch.isfinite(obs).all()) or not bool(torch.isfinite(target).all()):
             raise ValueError("the first frame and target_return must be finite (a reset frame cannot be dropped).")
-        self._state = self.step_module.initial_state(n, self.device)
+        self._state = self._initial_state(n)
         start = torch.ones(n, dtype=torch.bool, device=self.device)
         with torch.no_grad():
             return self._run(obs, start, torch.zeros(n, dtype=torch.long, device=self.device),
@@ -328,10 +261,93 @@ class DeFogController:
         return self._run(obs, mask, ages, rew, start, self._state[11])
 
     def _run(self, obs, mask, ages, rew, start, target) -> torch.Tensor:
-        out = self.step_module(obs, mask, ages, rew, start, target, *self._state)
+        out = self._step(obs, mask, ages, rew, start, target, *self._state)
         action, self._state = out[0], tuple(out[1:])
         return action[0] if self._single else action
 
+
+class DeFogController(_Streaming):
+    """Streaming DeFog control: torch tensors in, actions out, the K-step context kept inside.
+
+    One robot: ``reset(obs [obs_dim], target_return)``, then ``act(obs [obs_dim] or None, reward)``
+    returns ``[act_dim]``. ``N`` robots: ``reset(obs [N, obs_dim], target)`` and ``act(obs
+    [N, obs_dim], reward [N], delivered=mask [N])`` returns ``[N, act_dim]`` (rows where
+    ``delivered`` is ``False`` are lost frames; their observation values are ignored).
+
+    - ``None`` (or ``delivered=False``): the frame was lost; the controller repeats the held
+      observation and return-to-go and the drop span grows, exactly as
+      :class:`~torchrl_defog.envs.FrameDropTransform` does in an env (tested action for action
+      against :class:`~torchrl_defog.modules.DeFogInferenceWrapper` in such an env).
+    - ``age=a`` (int or int64 ``[N]``): the frame passed is ``a`` steps old (the newest that
+      arrived); its drop span is ``a``, its return-to-go the one of step ``t - a``. A frame older
+      than the one already held is ignored (as a lost one). See :class:`DeFogStep`.
+    - ``reward``: the true reward of the previous action. Rewards are assumed to arrive at every
+      step (they are the robot's own measurement; the frame is what the link loses): the
+      cumulative reward stays true, the return-to-go the model sees is the held one.
+
+    Bad input: a wrong observation size, a negative age, an age above the elapsed steps or a
+    reward of the wrong shape raise ``ValueError`` naming the value and what was expected. A
+    frame with NaN/inf is, by default (``nonfinite="drop"``), treated as lost (counted in
+    ``nonfinite_frames``, one warning); ``nonfinite="raise"`` raises instead. An age above
+    ``max_drop_span`` is accepted: the span is clamped to the table's last row, as the model does
+    for long blackouts, and the return-to-go is the one ``max_drop_span`` steps back (counted in
+    ``clamped_ages``). ``act`` before ``reset`` raises ``RuntimeError``.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_defog.modules import DeFogActor, make_defog_policy
+        >>> from torchrl_defog.deploy import DeFogController
+        >>> cfg = DeFogActor.default_config()
+        >>> cfg.n_embd, cfg.n_layer, cfg.n_head, cfg.n_inner = 32, 1, 1, 64
+        >>> ctrl = DeFogController(make_defog_policy(DeFogActor(4, 2, cfg, max_drop_span=20)), context_len=5)
+        >>> a = ctrl.reset(torch.zeros(4), target_return=100.0)  # step 0's action
+        >>> a = ctrl.act(torch.randn(4), reward=1.0)
+        >>> a = ctrl.act(None, reward=1.0)          # lost frame: span 1
+        >>> a = ctrl.act(torch.randn(4), 0.5, age=1)  # a late frame: one step old
+        >>> a.shape, ctrl.drop_span.tolist()
+        (torch.Size([2]), [1])
+    """
+
+    def __init__(self, policy, *, context_len: int, device: Union[str, torch.device, None] = None,
+                 nonfinite: str = "drop", env: Optional[str] = None, method: Optional[str] = None):
+        self._init_streaming(nonfinite)
+        net, span, ts, mask, low, high = _policy_parts(policy)
+        self.device = torch.device(device) if device is not None else next(net.parameters()).device
+        self.step_module = DeFogStep(net, context_len=context_len, drop_span=span, timestep=ts, mask=mask,
+                                     low=low, high=high).to(self.device).eval()
+        self.obs_dim, self.act_dim = self.step_module.obs_dim, self.step_module.act_dim
+        self.context_len, self.max_drop_span = self.step_module.context_len, self.step_module.max_drop_span
+        self.env, self.method = env, method
+
+    def _initial_state(self, n: int) -> tuple:
+        return self.step_module.initial_state(n, self.device)
+
+    def _step(self, *args):
+        return self.step_module(*args)
+
+    @classmethod
+    def from_checkpoint(cls, path: Union[str, Path], *, device=None, env: Optional[str] = None,
+                        obs_dim: Optional[int] = None, **kwargs) -> "DeFogController":
+        """A controller for the policy in a training checkpoint (``final.pt``, ``main.pt``, ...),
+        loaded with :func:`~torchrl_defog.trainers.checkpoint.load_checkpoint` (weights only).
+        ``env`` / ``obs_dim``, if given, must match the checkpoint's (else ``ValueError`` naming
+        both: a checkpoint trained for another env)."""
+        from ..trainers.recipe import load_agent
+
+        agent = load_agent(path)
+        cfg = agent.cfg
+        if cfg.method.startswith("td3bc"):
+            raise ValueError(f"{path}: method {cfg.method!r} keeps no context; DeFogController runs "
+                             "DeFog / DT checkpoints.")
+        if env is not None and str(env).lower() != str(cfg.env).lower():
+            raise ValueError(f"{path} is a checkpoint for env {cfg.env!r}, expected {env!r}.")
+        if obs_dim is not None and int(obs_dim) != int(agent.stats.obs_dim):
+            raise ValueError(f"{path} expects observations of size {int(agent.stats.obs_dim)} "
+                             f"(env {cfg.env!r}), got obs_dim={obs_dim}.")
+        ctrl = cls(agent.policy, context_len=cfg.context_len, device=device, env=cfg.env, method=cfg.method,
+                   **kwargs)
+        ctrl.target_return = float(cfg.target_return)
+        return ctrl
 
 def episode_actions(ctrl: DeFogController, observations: torch.Tensor, rewards: torch.Tensor,
                     delivered: torch.Tensor, target_return: float, ages: Optional[Sequence[int]] = None

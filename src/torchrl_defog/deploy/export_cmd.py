@@ -1,0 +1,31 @@
+"""``defog export CKPT --out policy.pt2``: write a policy file that torch alone runs."""
+from __future__ import annotations
+
+HELP = "export a checkpoint's policy as one torch.export file (one step in, one action out)"
+
+
+def add_arguments(p) -> None:
+    p.add_argument("checkpoint", help="training checkpoint (final.pt, main.pt, ...)")
+    p.add_argument("--out", required=True, help="output file (e.g. policy.pt2)")
+    p.add_argument("--batch-size", type=int, default=1, help="number of robots the file steps at once (fixed)")
+    p.add_argument("--format", choices=("program", "aoti", "torchscript"), default="program",
+                   help="program: torch.export (portable); aoti: AOTInductor, compiled for this CPU "
+                        "(fastest, needs a C++ compiler); torchscript: torch.jit.trace")
+
+
+def run(args) -> int:
+    from ..errors import CheckpointError
+    from .export import export_policy
+
+    try:
+        meta = export_policy(args.checkpoint, args.out, batch_size=args.batch_size, format=args.format)
+    except ValueError as err:
+        if isinstance(err, CheckpointError):
+            raise
+        import sys
+
+        print(f"defog export: error: {err}", file=sys.stderr)
+        return 2
+    print(f"wrote {args.out} ({meta['format']}, {meta['batch_size']} robot(s), obs {meta['obs_dim']}, "
+          f"action {meta['act_dim']}, K {meta['context_len']}, env {meta['env']})")
+    return 0

@@ -1,0 +1,96 @@
+"""defog export: a file torch alone runs, with the eager controller's actions."""
+import json
+import subprocess
+import sys
+import textwrap
+
+import pytest
+import torch
+
+from torchrl_defog.deploy import DeFogController
+from torchrl_defog.deploy.controller import episode_actions
+
+# the robot side: torch only (torchrl, tensordict, transformers and the project are blocked)
+ROBOT = textwrap.dedent('''
+    import sys, json
+    class Block:
+        def find_spec(self, name, path=None, target=None):
+            if name.split(".")[0] in ("torchrl", "tensordict", "transformers", "torchrl_defog", "gymnasium"):
+                raise ImportError("blocked on the robot side: " + name)
+    sys.meta_path.insert(0, Block())
+    import torch
+    path, episode, out = sys.argv[1:4]
+    extra = {"defog.json": ""}
+    step = torch.export.load(path, extra_files=extra).module()
+    meta = json.loads(extra["defog.json"])
+    ep = torch.load(episode, weights_only=True)
+    state = [torch.zeros(s["shape"], dtype=getattr(torch, s["dtype"])) for s in meta["state"]]
+    actions = []
+    with torch.inference_mode():
+        for t in range(ep["obs"].shape[0]):
+            start = torch.tensor([t == 0])
+            res = step(ep["obs"][t:t + 1], ep["delivered"][t:t + 1] | start, ep["age"][t:t + 1],
+                       ep["reward"][t:t + 1], start, torch.tensor([ep["target"]]), *state)
+            actions.append(res[0][0])
+            state = res[1:]
+    torch.save(torch.stack(actions), out)
+    print(json.dumps(sorted(m for m in sys.modules if m.split(".")[0] in ("torchrl", "tensordict", "transformers"))))
+''')
+
+
+def _episode(T=30, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    delivered = torch.rand(T, generator=g) > 0.5
+    delivered[0] = True
+    age = torch.where(delivered, torch.randint(0, 3, (T,), generator=g), torch.zeros(T, dtype=torch.long))
+    age = torch.minimum(age, torch.arange(T))
+    return {"obs": torch.randn(T, 11, generator=g), "delivered": delivered, "age": age,
+            "reward": torch.rand(T, generator=g) * 3, "target": 3600.0}
+
+
+def test_export_runs_with_torch_only(tiny_checkpoint, tmp_path):
+    from torchrl_defog.cli import main
+
+    out = tmp_path / "policy.pt2"
+    assert main(["export", str(tiny_checkpoint), "--out", str(out)]) == 0
+    ep = _episode()
+    torch.save(ep, tmp_path / "ep.pt")
+    res = subprocess.run([sys.executable, "-c", ROBOT, str(out), str(tmp_path / "ep.pt"), str(tmp_path / "a.pt")],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert json.loads(res.stdout.strip().splitlines()[-1]) == []
+    robot = torch.load(tmp_path / "a.pt", weights_only=True)
+    ctrl = DeFogController.from_checkpoint(tiny_checkpoint)
+    eager = episode_actions(ctrl, ep["obs"], ep["reward"], ep["delivered"], ep["target"], ages=ep["age"])
+    torch.testing.assert_close(robot, eager, atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("fmt", ["program", "torchscript"])
+def test_load_exported_batched(tiny_checkpoint, tmp_path, fmt):
+    from torchrl_defog.deploy import export_policy, load_exported
+
+    meta = export_policy(tiny_checkpoint, tmp_path / "p.pt2", batch_size=3, format=fmt)
+    assert meta["format"] == fmt and meta["batch_size"] == 3 and meta["env"] == "hopper"
+    pol = load_exported(tmp_path / "p.pt2")
+    ctrl = DeFogController.from_checkpoint(tiny_checkpoint)
+    g = torch.Generator().manual_seed(1)
+    obs = torch.randn(12, 3, 11, generator=g)
+    delivered = torch.rand(12, 3, generator=g) > 0.4
+    a, b = [pol.reset(obs[0], 3600.0)], [ctrl.reset(obs[0], 3600.0)]
+    for t in range(1, 12):
+        a.append(pol.act(obs[t], 1.0, delivered=delivered[t]))
+        b.append(ctrl.act(obs[t], 1.0, delivered=delivered[t]))
+    torch.testing.assert_close(torch.stack(a), torch.stack(b), atol=1e-5, rtol=1e-5)
+    with pytest.raises(ValueError, match=r"exported for 3 robot\(s\), got 2"):
+        pol.reset(obs[0, :2], 3600.0)
+    with pytest.raises(ValueError, match=r"age must be >= 0"):
+        pol.act(obs[1], 1.0, age=-1)
+
+
+def test_export_bad_file(tmp_path):
+    from torchrl_defog.deploy import load_exported
+
+    bad = tmp_path / "x.pt2"
+    bad.write_bytes(b"not a policy")
+    with pytest.raises(ValueError, match="not a policy written by defog export"):
+        load_exported(bad)
