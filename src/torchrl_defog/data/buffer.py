@@ -40,6 +40,8 @@ def make_defog_buffer(
     prefetch: Optional[int] = None,
     device=None,
     _transitions: bool = False,
+    max_delay: int = 0,
+    delay_probs: Optional[Sequence[float]] = None,
 ) -> TensorDictReplayBuffer:
     """Build a replay buffer of frame-dropped ``[batch_size, context_len]`` windows over ``data``.
 
@@ -75,6 +77,8 @@ def make_defog_buffer(
         transform: a replay-buffer transform, run on every sample (it sees the dropped frames,
             ``drop_span`` and the mask).
         prefetch (int, optional): batches to prepare in background threads.
+        max_delay, delay_probs: train-time frame delays (see
+            :class:`~torchrl_defog.data.FrameDropSampler`); 0 (default) for none.
         device: where the dataset, the drop mask and the sampling live (default CPU): on an
             accelerator, batches are drawn and read there with no host copies.
 
@@ -126,6 +130,8 @@ def make_defog_buffer(
         seed=seed,
         transitions=_transitions,
         device=device,
+        max_delay=max_delay,
+        delay_probs=delay_probs,
     )
     index = TrajectoryIndex.from_data(data, traj_key, end_keys)
     data = add_trajectory_keys(data, traj_key=traj_key, end_keys=end_keys, index=index)

@@ -94,6 +94,13 @@ class FrameDropSampler(Sampler):
         transitions (bool): return ``[batch]`` transitions instead of ``[batch, 1]`` windows
             (needs ``context_len=1``; the mask is then all true). For transition losses, see
             :func:`~torchrl_defog.data.make_transition_buffer`.
+        max_delay (int): train-time frame delays: with each mask draw, every kept frame also
+            gets a delay in ``0..max_delay`` (``delay_probs``, uniform by default) and the model
+            sees, at step ``i``, the newest frame arrived by then, read ``span`` steps back
+            (a frame ``d`` steps late is a span of ``d``, as in
+            :class:`~torchrl_defog.envs.FrameDelayTransform`). Defaults to 0 (no delays; the
+            generator draws nothing extra).
+        delay_probs (sequence of float, optional): probability of each delay ``0..max_delay``.
 
     The batch size given to :meth:`sample` (and to the replay buffer) is the number of windows.
     The re-draw cadence counts batches *drawn*: with a prefetching buffer a batch handed out just
@@ -145,7 +152,18 @@ class FrameDropSampler(Sampler):
         seed: Optional[int] = None,
         transitions: bool = False,
         device=None,
+        max_delay: int = 0,
+        delay_probs: Optional[Sequence[float]] = None,
     ):
+        if isinstance(max_delay, bool) or int(max_delay) != max_delay or max_delay < 0:
+            raise ValueError(f"max_delay must be an integer >= 0, got {max_delay!r}")
+        self.max_delay = int(max_delay)
+        probs = torch.ones(self.max_delay + 1) if delay_probs is None else torch.as_tensor(delay_probs, dtype=torch.float32)
+        if probs.shape != (self.max_delay + 1,) or bool((probs < 0).any()) or not float(probs.sum()) > 0:
+            raise ValueError(f"delay_probs must be {self.max_delay + 1} non-negative numbers (delays 0..{self.max_delay}), "
+                             f"got {delay_probs!r}")
+        self.delay_probs = probs / probs.sum()
+        self._delay: Optional[torch.Tensor] = None
         if isinstance(context_len, bool) or not isinstance(context_len, int) or context_len < 1:
             raise ValueError(f"context_len must be an integer >= 1, got {context_len!r}")
         if transitions and context_len != 1:
@@ -279,7 +297,7 @@ class FrameDropSampler(Sampler):
                 )
             self._dropped = self._span = None  # the data changed: draw a new mask
         if self._dropped is not None:
-            self._span = drop_spans(self._dropped, traj.traj_start)
+            self._span = self._spans(self._dropped, traj.traj_start)
         return traj
 
     def set_drop_mask(self, dropped: torch.Tensor) -> None:
@@ -293,7 +311,18 @@ class FrameDropSampler(Sampler):
                 f"got {dropped.dtype} {tuple(dropped.shape)}"
             )
         self._dropped = dropped & ~self._traj.traj_start
-        self._span = drop_spans(self._dropped, self._traj.traj_start)
+        self._span = self._spans(self._dropped, self._traj.traj_start)
+
+    def _spans(self, dropped: torch.Tensor, traj_start: torch.Tensor) -> torch.Tensor:
+        """Drop spans, or with ``max_delay`` the age of the newest arrived frame (each kept
+        frame ``j`` arrives ``delay[j]`` steps late: :func:`~torchrl_defog.deploy.arrival_spans`),
+        so a dropped step and a late frame share one span and the model reads the state and
+        return-to-go ``span`` steps back."""
+        if self._delay is None or self._delay.numel() != dropped.numel():
+            return drop_spans(dropped, traj_start)
+        from ..deploy.delay import arrival_spans
+
+        return arrival_spans(self._delay, traj_start, dropped)
 
     def _needs_draw(self) -> bool:
         return (
@@ -313,8 +342,11 @@ class FrameDropSampler(Sampler):
             )
         traj_start = self._traj.traj_start
         self._dropped = process.sample_mask(traj_start, self.generator)
-        self._span = drop_spans(self._dropped, traj_start)
         self._noise_seed = int(torch.randint(0, 2**62, (), generator=self.generator, device=self.device))
+        if self.max_delay > 0:  # drawn after the mask: runs without delays are unchanged
+            self._delay = torch.multinomial(self.delay_probs.to(self.device), traj_start.numel(), replacement=True,
+                                            generator=self.generator)
+        self._span = self._spans(self._dropped, traj_start)
         self._process = process
         self._num_draws += 1
         self._schedule_step += 1
@@ -376,6 +408,7 @@ class FrameDropSampler(Sampler):
     def state_dict(self) -> dict[str, Any]:
         return {
             "drop_mask": None if self._dropped is None else self._dropped.clone(),
+            "delay": None if self._delay is None else self._delay.clone(),
             "generator_state": self.generator.get_state(),
             "seed": self.seed,
             "noise_seed": self._noise_seed,
@@ -400,13 +433,15 @@ class FrameDropSampler(Sampler):
             ) from None
         self.seed = int(state_dict["seed"])
         mask = state_dict["drop_mask"]
+        delay = state_dict.get("delay")
+        self._delay = None if delay is None else delay.to(self.device)
         self._dropped = None if mask is None else mask.to(self.device)
         self._span = None
         if self._dropped is not None and self._traj is not None:
             if self._dropped.numel() != self._traj.num_transitions:
                 self._traj = None  # checked against the storage at the next sample
             else:
-                self._span = drop_spans(self._dropped, self._traj.traj_start)
+                self._span = self._spans(self._dropped, self._traj.traj_start)
         self._noise_seed = int(state_dict["noise_seed"])
         self._num_draws = int(state_dict["num_draws"])
         self._schedule_step = int(state_dict["schedule_step"])
