@@ -192,3 +192,21 @@ def test_checkpoint_for_another_env(tiny_checkpoint):
         DeFogController.from_checkpoint(tiny_checkpoint, env="walker2d")
     with pytest.raises(ValueError, match=r"observations of size 11.*obs_dim=17"):
         DeFogController.from_checkpoint(tiny_checkpoint, obs_dim=17)
+
+
+def test_cumulative_reward_in_the_frame():
+    """A frame that carries the true cumulative reward gets its return-to-go from it."""
+    ctrl, _ = _small_controller()
+    ref, _ = _small_controller()
+    obs = torch.randn(5, 3)
+    ctrl.reset(obs[0], 10.0), ref.reset(obs[0], 10.0)
+    for t, r in ((1, 1.0), (2, 2.0)):
+        ref.act(obs[t], r)
+        ctrl.act(None, 0.0)                      # the operator saw no rewards, only lost frames
+    a = ctrl.act(obs[3], 0.0, cumulative_reward=6.0)
+    b = ref.act(obs[3], 3.0)
+    assert ctrl.held_return_to_go.tolist() == ref.held_return_to_go.tolist() == [4.0]
+    assert ctrl.drop_span.tolist() == [0]
+    with pytest.raises(ValueError, match="cumulative_reward must be finite"):
+        ctrl.act(obs[4], 0.0, cumulative_reward=float("inf"))
+    assert a.shape == b.shape

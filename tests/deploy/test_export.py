@@ -30,7 +30,8 @@ ROBOT = textwrap.dedent('''
         for t in range(ep["obs"].shape[0]):
             start = torch.tensor([t == 0])
             res = step(ep["obs"][t:t + 1], ep["delivered"][t:t + 1] | start, ep["age"][t:t + 1],
-                       ep["reward"][t:t + 1], start, torch.tensor([ep["target"]]), *state)
+                       ep["reward"][t:t + 1], start, torch.tensor([ep["target"]]), torch.tensor([float("nan")]),
+                       *state)
             actions.append(res[0][0])
             state = res[1:]
     torch.save(torch.stack(actions), out)

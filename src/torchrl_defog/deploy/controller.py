@@ -30,15 +30,18 @@ STATE_NAMES = (
 class DeFogStep(nn.Module):
     """One control step of a DeFog policy as a pure function of explicit state tensors.
 
-    ``forward(observation, delivered, age, reward, start, target_return, *state) -> (action,
-    *new_state)`` for ``N`` robots:
+    ``forward(observation, delivered, age, reward, start, target_return, frame_return, *state)
+    -> (action, *new_state)`` for ``N`` robots:
 
     - ``observation`` (float ``[N, obs_dim]``): the newest frame that arrived (ignored where not
       ``delivered``); ``delivered`` (bool ``[N]``); ``age`` (int64 ``[N]``): how many steps old
       that frame is (0: on time);
     - ``reward`` (float ``[N]``): the true reward of the previous action (ignored at a start);
     - ``start`` (bool ``[N]``): the episode starts (its frame is always taken, age 0, and
-      ``target_return`` (float ``[N]``) becomes the row's target).
+      ``target_return`` (float ``[N]``) becomes the row's target);
+    - ``frame_return`` (float ``[N]``): the true cumulative reward before the frame's step when
+      the sender knows it (a robot that puts it in the frame's packet), else NaN (then it is
+      taken from the rewards passed in).
 
     Semantics (those of :class:`~torchrl_defog.envs.FrameDropTransform`, with ages): a delivered
     frame of age ``a`` that is newer than the held one (``a <= held_span + 1``) becomes the held
@@ -90,7 +93,8 @@ class DeFogStep(nn.Module):
             torch.zeros(n, self.history, **f), torch.zeros(n, **f),
         )
 
-    def forward(self, observation, delivered, age, reward, start, target_return, ctx_observation, ctx_action,
+    def forward(self, observation, delivered, age, reward, start, target_return, frame_return, ctx_observation,
+                ctx_action,
                 ctx_return_to_go, ctx_drop_span, ctx_timestep, fill, held_observation, held_return_to_go,
                 held_span, timestep, cum_reward, target):
         zeros_l = torch.zeros_like(held_span)
@@ -103,7 +107,8 @@ class DeFogStep(nn.Module):
         age = torch.where(start, zeros_l, age)
         take = start | (delivered & (age <= held_span + 1))
         at = age.clamp(max=self.history - 1).clamp(min=0).minimum(timestep)
-        rtg = target - cum_reward.gather(1, at.unsqueeze(1)).squeeze(1)
+        known = cum_reward.gather(1, at.unsqueeze(1)).squeeze(1)
+        rtg = target - torch.where(torch.isfinite(frame_return) & ~start, frame_return.to(known.dtype), known)
         held_span = torch.where(take, age, held_span + 1)
         held_observation = torch.where(take.unsqueeze(1), observation.to(held_observation.dtype), held_observation)
         held_return_to_go = torch.where(take.unsqueeze(1), rtg.unsqueeze(1), held_return_to_go)
@@ -221,11 +226,15 @@ class _Streaming:
         start = torch.ones(n, dtype=torch.bool, device=self.device)
         with torch.no_grad():
             return self._run(obs, start, torch.zeros(n, dtype=torch.long, device=self.device),
-                             torch.zeros(n, device=self.device), start, target)
+                             torch.zeros(n, device=self.device), start, target, None)
 
     @torch.no_grad()
-    def act(self, observation, reward=0.0, *, age=0, delivered=None) -> torch.Tensor:
-        """The action for this control step (``[act_dim]`` or ``[N, act_dim]``)."""
+    def act(self, observation, reward=0.0, *, age=0, delivered=None, cumulative_reward=None) -> torch.Tensor:
+        """The action for this control step (``[act_dim]`` or ``[N, act_dim]``).
+
+        ``cumulative_reward`` (scalar or ``[N]``, optional): the true reward summed before the
+        frame's step, when the frame carries it (a remote robot puts it in the packet); the
+        frame's return-to-go is then ``target - cumulative_reward`` whatever rewards were passed."""
         if self._state is None:
             raise RuntimeError("call reset(observation, target_return) before act().")
         n = self._state[5].shape[0]
@@ -258,10 +267,17 @@ class _Streaming:
             obs = torch.where(bad.unsqueeze(-1), self._state[6], obs)
         self.clamped_ages += int((mask & (ages > self.max_drop_span)).sum())
         start = torch.zeros(n, dtype=torch.bool, device=self.device)
-        return self._run(obs, mask, ages, rew, start, self._state[11])
+        frame_return = None
+        if cumulative_reward is not None:
+            frame_return = self._per_robot("cumulative_reward", cumulative_reward, n, torch.float32)
+            if not bool(torch.isfinite(frame_return).all()):
+                raise ValueError(f"cumulative_reward must be finite, got {frame_return.tolist()}.")
+        return self._run(obs, mask, ages, rew, start, self._state[11], frame_return)
 
-    def _run(self, obs, mask, ages, rew, start, target) -> torch.Tensor:
-        out = self._step(obs, mask, ages, rew, start, target, *self._state)
+    def _run(self, obs, mask, ages, rew, start, target, frame_return=None) -> torch.Tensor:
+        if frame_return is None:
+            frame_return = torch.full((obs.shape[0],), float("nan"), device=self.device)
+        out = self._step(obs, mask, ages, rew, start, target, frame_return, *self._state)
         action, self._state = out[0], tuple(out[1:])
         return action[0] if self._single else action
 

@@ -5,7 +5,10 @@ for a fixed number of robots ``N`` (one file per batch size): one step in, one a
 context as explicit state tensors::
 
     step(observation [N, obs_dim] f32, delivered [N] bool, age [N] i64, reward [N] f32,
-         start [N] bool, target_return [N] f32, *state) -> (action [N, act_dim] f32, *new_state)
+         start [N] bool, target_return [N] f32, frame_return [N] f32, *state)
+        -> (action [N, act_dim] f32, *new_state)
+
+(``frame_return``: the true cumulative reward before the frame's step if known, else NaN.)
 
 ``state`` is the 12 tensors named in ``defog.json`` (all zeros before the first step; each
 row's first step has ``start=True``). ``defog.json`` (metadata inside the file) lists the inputs,
@@ -43,7 +46,7 @@ from .controller import STATE_NAMES, _Streaming
 
 __all__ = ["export_policy", "load_exported", "ExportedPolicy", "INPUT_NAMES"]
 
-INPUT_NAMES = ("observation", "delivered", "age", "reward", "start", "target_return")
+INPUT_NAMES = ("observation", "delivered", "age", "reward", "start", "target_return", "frame_return")
 FORMAT_VERSION = 1
 _META = "defog.json"
 
@@ -51,7 +54,8 @@ _META = "defog.json"
 def _example_inputs(step, n: int) -> tuple:
     return (
         torch.zeros(n, step.obs_dim), torch.ones(n, dtype=torch.bool), torch.zeros(n, dtype=torch.long),
-        torch.zeros(n), torch.ones(n, dtype=torch.bool), torch.zeros(n), *step.initial_state(n),
+        torch.zeros(n), torch.ones(n, dtype=torch.bool), torch.zeros(n), torch.full((n,), float("nan")),
+        *step.initial_state(n),
     )
 
 
