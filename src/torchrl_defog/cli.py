@@ -20,6 +20,7 @@ SUBCOMMANDS: dict[str, str] = {
     "convert": "torchrl_defog.convert",
     "quickstart": "torchrl_defog.quickstart",
     "export": "torchrl_defog.deploy.export_cmd",
+    "remote": "torchrl_defog.deploy.remote_cmd",
 }
 
 
