@@ -86,14 +86,15 @@ def test_robot_and_operator_over_udp():
     assert ep.steps >= 10 and ep.on_time >= 0.7 * ep.steps and ep.frames_lost == 0
     lossy = run_robot_episode(link, env, L.BernoulliInjector(0.5, seed=1), episode=2, seed=0, max_steps=40,
                               dt=dt, deadline_s=dt)
-    assert lossy.frames_lost > 0 and lossy.on_time < lossy.steps
+    # the operator acts at every step, also on lost frames (its clock, not the frames, drives it)
+    assert lossy.frames_lost > 0 and lossy.on_time >= 0.7 * lossy.steps
     late = run_robot_episode(link, env, L.BernoulliInjector(0.0, mean_delay_ms=20.0, seed=2), episode=3, seed=0,
                              max_steps=40, dt=dt, deadline_s=dt)
     assert late.frames_lost == 0 and late.mean_sent_delay_ms > 0
     link.close()
     th.join(5)
     # lost frames advanced the controller as spans, late frames arrived with ages from their seq
-    assert stats["exit"] == "bye" and stats["skipped"] > 0 and max(stats["ages"]) >= 1
+    assert stats["exit"] == "bye" and stats["ticks_without_frame"] > 0 and max(stats["ages"]) >= 1
     sock.close()
     env.close()
 

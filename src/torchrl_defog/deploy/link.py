@@ -3,7 +3,8 @@
 Packets (little-endian): ``magic "DF" | kind u8 | episode u32 | seq u32 | t_send f64`` then a
 payload: an observation packet carries the true cumulative reward before its step (f64) and
 the observation (f32 each); an action packet the action (f32 each), ``seq`` being the control
-step it is for; hello / ack / error / bye packets carry UTF-8 JSON. ``t_send`` is the nominal
+step it is for; hello / ack / error packets carry UTF-8 JSON; bye (the robot leaves) and end (its episode ended)
+are empty. Control packets (hello, end, bye) and actions do not go through the injector. ``t_send`` is the nominal
 time of the frame on ``time.monotonic()`` (one clock for both processes on one host).
 
 Injectors decide, per observation packet, its extra delay in seconds or ``None`` (lost). The
@@ -24,12 +25,12 @@ from typing import Optional, Union
 import numpy as np
 
 __all__ = [
-    "OBS", "ACT", "HELLO", "ACK", "ERR", "BYE", "pack", "unpack", "pack_obs", "unpack_obs",
+    "OBS", "ACT", "HELLO", "ACK", "ERR", "BYE", "END", "pack", "unpack", "pack_obs", "unpack_obs",
     "BernoulliInjector", "GilbertElliottInjector", "TraceInjector", "make_injector", "DelayedSender",
     "LOCALHOST",
 ]
 
-OBS, ACT, HELLO, ACK, ERR, BYE = 1, 2, 3, 4, 5, 6
+OBS, ACT, HELLO, ACK, ERR, BYE, END = 1, 2, 3, 4, 5, 6, 7
 _HEADER = struct.Struct("<2sBIId")
 _MAGIC = b"DF"
 LOCALHOST = ("127.0.0.1", "::1", "localhost")

@@ -9,12 +9,12 @@ deadline (``dt`` or ``deadline_ms`` after the step's start). If it does not come
 applies the last action it received (the newest by step); a frame whose action misses the
 deadline is, for that step, a dropped frame.
 
-Operator (a child process): for every frame that arrives it computes the robot's current step
-from the frame's timestamp, ``t = seq + floor((now - t_send) / dt)``, advances the controller
-over the steps it heard nothing about (lost frames), and acts on the frame with age ``t - seq``
-(its drop span) and the frame's cumulative reward; the reply is tagged ``t``. A frame older than
-the newest one already used is ignored. It exits on the robot's ``bye`` or after ``idle_s``
-seconds without a packet.
+Operator (a child process): keeps the robot's control clock (aligned on the nominal time of
+frame 0 of the episode; one clock on one host) and acts once per step: on the newest frame that
+arrived since the last step, with age ``t - seq`` from its sequence number (its drop span) and
+its cumulative reward, or on nothing (a lost frame: the held frame, a growing span). The reply
+is tagged ``t``; a frame older than one already received is ignored. It exits on the robot's
+``bye`` or after ``idle_s`` seconds without a packet.
 
 Both sockets are bound to 127.0.0.1; every loop that sends is bounded by the episode length (the
 robot) or by the packets received (the operator, which only replies).
@@ -29,7 +29,7 @@ from typing import Optional
 
 import numpy as np
 
-from .link import ACK, ACT, BYE, ERR, HELLO, OBS, DelayedSender, pack, pack_json, pack_obs, unpack, unpack_obs
+from .link import ACK, ACT, BYE, END, ERR, HELLO, OBS, DelayedSender, pack, pack_json, pack_obs, unpack, unpack_obs
 
 __all__ = ["OperatorLost", "RemoteEpisode", "run_operator", "run_robot_episode", "operator_main", "RobotLink"]
 
@@ -51,26 +51,72 @@ class RemoteEpisode:
 
 # -- operator ------------------------------------------------------------------------------------
 def run_operator(controller, sock: socket.socket, *, dt: float, env: Optional[str] = None,
-                 idle_s: float = 30.0, max_packets: int = 10_000_000) -> dict:
-    """Serves a robot on ``sock`` until ``bye`` or ``idle_s`` seconds of silence."""
+                 idle_s: float = 30.0, max_packets: int = 10_000_000, margin_s: Optional[float] = None,
+                 max_steps: int = 100_000) -> dict:
+    """Serves a robot on ``sock`` until ``bye`` or ``idle_s`` seconds of silence.
+
+    The operator keeps its own control clock, aligned on the nominal time of frame 0 of each
+    episode: at tick ``t`` (``margin_s`` after the robot's step ``t`` starts) it acts once, on the
+    newest frame that arrived (age ``t - seq``, the frame's cumulative reward) or, when none
+    arrived since the last tick, on nothing (a lost frame: the controller holds and the span
+    grows), and sends the action tagged ``t``. So the policy acts at every step on a stale
+    observation, as in the paper's evaluation; a tick the operator falls behind on is skipped
+    (counted) and the robot holds its last action there. Bounded: at most ``max_steps`` ticks
+    per episode (or the robot's own, from its hello), one reply per tick, ``max_packets``
+    packets, and an episode whose frames stop for ``idle_s`` ends."""
+    import json
+
     import torch
 
-    stats = {"frames": 0, "stale": 0, "replies": 0, "skipped": 0, "ages": []}
-    episode, last_t, newest, robot = None, -1, -1, None
-    sock.settimeout(idle_s)
+    margin = min(0.001, dt / 4) if margin_s is None else float(margin_s)
+    stats = {"frames": 0, "stale": 0, "replies": 0, "skipped": 0, "ages": [], "ticks_without_frame": 0}
+    robot, episode, active = None, None, False
+    t0 = last_t = newest = 0
+    pending = None        # newest frame since the last tick: (seq, obs, cum)
+    last_frame = time.monotonic()
+    steps_cap = max_steps
+
+    def reply(t: int, action) -> None:
+        sock.sendto(pack(ACT, episode, t, time.monotonic(), np.asarray(action, dtype="<f4").tobytes()), robot)
+        stats["replies"] += 1
+
     for _ in range(max_packets):
+        now = time.monotonic()
+        if active and (last_t + 1 >= steps_cap or now - last_frame > idle_s):
+            active = False
+        if active:
+            due = t0 + (last_t + 1) * dt + margin
+            if now >= due:
+                t = max(last_t + 1, int((now - margin - t0) // dt))
+                for _s in range(last_t + 1, t):          # fell behind: those ticks are missed
+                    controller.act(None, 0.0)
+                    stats["skipped"] += 1
+                if pending is not None:
+                    seq, obs, cum = pending
+                    action = controller.act(obs, 0.0, age=t - seq, cumulative_reward=cum)
+                    stats["ages"].append(t - seq)
+                    newest, pending = seq, None
+                else:
+                    action = controller.act(None, 0.0)
+                    stats["ticks_without_frame"] += 1
+                reply(t, action)
+                last_t = t
+                continue
+            sock.settimeout(max(due - now, 1e-4))
+        else:
+            sock.settimeout(idle_s)
         try:
             data, addr = sock.recvfrom(65536)
         except socket.timeout:
-            stats["exit"] = "idle"
-            return stats
+            if not active:
+                stats["exit"] = "idle"
+                return stats
+            continue
         try:
             kind, ep, seq, t_send, payload = unpack(data)
         except ValueError:
             continue
         if kind == HELLO:
-            import json
-
             hello = json.loads(payload.decode())
             problem = None
             if env is not None and hello.get("env") and str(hello["env"]).lower() != str(env).lower():
@@ -81,35 +127,30 @@ def run_operator(controller, sock: socket.socket, *, dt: float, env: Optional[st
             sock.sendto(pack_json(ERR if problem else ACK, {"error": problem} if problem else
                                   {"obs_dim": controller.obs_dim, "act_dim": controller.act_dim}), addr)
             robot = addr
+            steps_cap = min(max_steps, int(hello.get("max_steps", max_steps)))
             continue
         if kind == BYE:
             stats["exit"] = "bye"
             return stats
+        if kind == END and ep == episode:
+            active = False
+            continue
         if kind != OBS or addr != robot:
             continue
+        stats["frames"] += 1
         cum, obs = unpack_obs(payload)
         obs = torch.from_numpy(obs.copy())
-        stats["frames"] += 1
+        last_frame = time.monotonic()
         if ep != episode:
             if seq != 0:
                 stats["stale"] += 1
                 continue
-            episode, last_t, newest = ep, 0, 0
-            action = controller.reset(obs)
-            t = 0
+            episode, active, t0, last_t, newest, pending = ep, True, t_send, 0, 0, None
+            reply(0, controller.reset(obs))
+        elif seq <= (pending[0] if pending is not None else newest):
+            stats["stale"] += 1          # older than a frame already received
         else:
-            if seq <= newest:
-                stats["stale"] += 1
-                continue
-            t = max(seq + int(max(time.monotonic() - t_send, 0.0) // dt), last_t + 1)
-            for _ in range(last_t + 1, t):   # steps with no frame: lost
-                controller.act(None, 0.0)
-                stats["skipped"] += 1
-            action = controller.act(obs, 0.0, age=t - seq, cumulative_reward=cum)
-            stats["ages"].append(t - seq)
-            last_t, newest = t, seq
-        sock.sendto(pack(ACT, episode, t, time.monotonic(), np.asarray(action, dtype="<f4").tobytes()), addr)
-        stats["replies"] += 1
+            pending = (seq, obs, cum)
     stats["exit"] = "max_packets"
     return stats
 
@@ -142,13 +183,15 @@ def operator_main(checkpoint: str, port_pipe, *, dt: float, idle_s: float = 30.0
 class RobotLink:
     """The robot's socket, bound to 127.0.0.1, talking to an operator on 127.0.0.1:``port``."""
 
-    def __init__(self, port: int, *, env: str, obs_dim: int, act_dim: int, handshake_s: float = 10.0):
+    def __init__(self, port: int, *, env: str, obs_dim: int, act_dim: int, handshake_s: float = 10.0,
+                 max_steps: Optional[int] = None):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(("127.0.0.1", 0))
         self.address = ("127.0.0.1", int(port))
         self.sender = DelayedSender(self.sock, self.address)
         self.act_dim = act_dim
-        hello = pack_json(HELLO, {"env": env, "obs_dim": obs_dim, "act_dim": act_dim})
+        hello = pack_json(HELLO, {"env": env, "obs_dim": obs_dim, "act_dim": act_dim,
+                                  **({} if max_steps is None else {"max_steps": int(max_steps)})})
         deadline = time.monotonic() + handshake_s
         for _ in range(max(int(handshake_s / 0.2), 1)):   # bounded retries
             self.sock.sendto(hello, self.address)
@@ -241,6 +284,7 @@ def run_robot_episode(link: RobotLink, env, injector, *, episode: int, seed: int
         steps = k + 1
         if terminated or truncated:
             break
+    sock.sendto(pack(END, episode, steps, time.monotonic()), link.address)
     return RemoteEpisode(ret=ret, steps=steps, on_time=on_time, frames_lost=lost, late_replies=late,
                          mean_sent_delay_ms=1000.0 * float(np.mean(delays)) if delays else 0.0)
 

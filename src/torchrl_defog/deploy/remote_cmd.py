@@ -94,7 +94,7 @@ def run(args) -> int:
         obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
         proc, port = start_operator(path, dt=dt)
         try:
-            link = RobotLink(port, env=env_name, obs_dim=obs_dim, act_dim=act_dim)
+            link = RobotLink(port, env=env_name, obs_dim=obs_dim, act_dim=act_dim, max_steps=args.max_steps)
             episode = 0
             for spec, loss, delay in _conditions(args):
                 injector = make_injector(spec, seed=args.seed)
