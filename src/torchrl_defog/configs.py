@@ -88,6 +88,10 @@ class RunConfig:
     """Re-draw the dataset drop mask every this many sampled batches (paper: 100)."""
     length_weighted: bool = True
     """Draw trajectories in proportion to their length (authors' choice)."""
+    max_delay: int = 0
+    """Train-time frame delays: with each mask draw every kept frame also arrives up to this many
+    steps late (uniform), the model sees the newest arrived frame with its age as the span
+    (``FrameDropSampler(max_delay=...)``); 0 (default, the paper) for none."""
 
     # -- freeze-trunk stage -------------------------------------------------------------------
     finetune_steps: int = 600
@@ -177,6 +181,8 @@ class RunConfig:
         if self.head not in HEADS:
             raise ValueError(f"head must be one of {HEADS}, got {self.head!r}")
         check_rate(self.drop_rate, "drop_rate")
+        if isinstance(self.max_delay, bool) or int(self.max_delay) != self.max_delay or self.max_delay < 0:
+            raise ValueError(f"max_delay must be an integer >= 0, got {self.max_delay!r}")
         check_rate(self.finetune_drop_rate, "finetune_drop_rate")
         if self.drop_rate_start is not None:
             self.drop_rate_start = float(self.drop_rate_start)  # `--set` passes text

@@ -257,6 +257,7 @@ def train_run(
         length_weighted=cfg.length_weighted,
         seed=cfg.seed * 1_000_003 + dist.rank,
         device=device,
+        max_delay=cfg.max_delay if cfg.method == "defog" else 0,
     )
     sampler = rb.sampler
 
