@@ -22,13 +22,14 @@ from torchrl_defog.eval import evaluate_drop_rates
 from torchrl_defog.trainers.recipe import _inference_policy, build_policy
 
 
-def small_policy(seed=0):
-    """An (untrained) hopper-medium-small DeFog policy: the same compute as a trained one."""
-    cfg = get_preset("hopper-medium-small")
+def small_policy(env="hopper", seed=0):
+    """An (untrained) <env>-medium-small DeFog policy: the same compute as a trained one."""
+    cfg = get_preset(f"{env}-medium-small")
     torch.manual_seed(seed)
+    obs, act = {"hopper": (11, 3), "halfcheetah": (17, 6), "walker2d": (17, 6)}[env]
     stats = DatasetStats.from_dict({
-        "obs_mean": [0.0] * 11, "obs_std": [1.0] * 11, "action_low": [-1.0] * 3, "action_high": [1.0] * 3,
-        "obs_dim": 11, "act_dim": 3, "max_episode_length": 1000, "num_episodes": 1, "num_transitions": 1000,
+        "obs_mean": [0.0] * obs, "obs_std": [1.0] * obs, "action_low": [-1.0] * act, "action_high": [1.0] * act,
+        "obs_dim": obs, "act_dim": act, "max_episode_length": 1000, "num_episodes": 1, "num_transitions": 1000,
         "return_max": 0.0, "return_mean": 0.0, "return_min": 0.0, "return_std": 0.0,
     })
     _, policy = build_policy(cfg, stats)
@@ -42,6 +43,7 @@ def main():
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--max-steps", type=int, default=1000)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--env", default="hopper", help="hopper, halfcheetah, walker2d (untrained policy: any)")
     p.add_argument("--checkpoint", default=None,
                    help="a trained policy (e.g. runs/quickstart/defog/final.pt); default: an untrained "
                         "small-preset model, whose episodes end after a few dozen steps")
@@ -54,20 +56,20 @@ def main():
         agent = load_agent(args.checkpoint)
         cfg, policy = agent.cfg, agent.inference
     else:
-        cfg, policy = small_policy()
+        cfg, policy = small_policy(args.env)
     rates = [i / 10 for i in range(10)]
     times = {w: [] for w in args.workers}
     returns = {}
     for r in range(args.repeats):
         for w in (args.workers if r % 2 == 0 else args.workers[::-1]):
             t0 = time.perf_counter()
-            sweep = evaluate_drop_rates(policy, "hopper", drop_rates=rates, episodes=args.episodes, seed=0,
+            sweep = evaluate_drop_rates(policy, args.env, drop_rates=rates, episodes=args.episodes, seed=0,
                                         target_return=cfg.target_return, max_steps=args.max_steps,
                                         progress=False, workers=w)
             times[w].append(time.perf_counter() - t0)
             returns.setdefault(w, [e["return"] for e in sweep.episodes])
     steps = sum(e["length"] for e in sweep.episodes)
-    print(f"sweep: 10 rates x {args.episodes} episodes, Hopper, {steps} env steps in all, "
+    print(f"sweep: 10 rates x {args.episodes} episodes, {args.env}, {steps} env steps in all, "
           f"{args.repeats} repeats, {args.threads} torch threads, medians (startup included)")
     base = statistics.median(times[args.workers[0]])
     for w in args.workers:

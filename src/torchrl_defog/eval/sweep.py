@@ -209,8 +209,8 @@ def evaluate_drop_rates(
             :func:`make_eval_env`); defaults to the preprocessed ALE pipeline for Atari games
             and to gymnasium envs otherwise.
         workers: processes stepping the gymnasium envs (``None``: :func:`default_workers`,
-            as many as it measures faster with: 2 on a machine with 2 or more cores). Results
-            are identical for every value.
+            as many as it measured faster with: 1 on a 2-core machine). Results are identical
+            for every value.
         device: where the policy runs (default: the device of its parameters, CPU if it has
             none); each step copies the env's data there and the actions back, once.
 
@@ -284,11 +284,11 @@ def evaluate_drop_rates(
 
 
 def default_workers() -> int:
-    """Processes the sweep steps its envs in by default: 2 where there are 2 or more cores (the
-    measured optimum on a 2-core machine, BENCHMARKS.md), else 1."""
-    import os
-
-    return 2 if (os.cpu_count() or 1) >= 2 else 1
+    """Processes the sweep steps its envs in by default: 1, the measured optimum on a 2-core
+    machine (BENCHMARKS.md: with the policy batched over all episodes in the main process on 2
+    torch threads, a second env process only competes with it: Hopper 13.4 s vs 13.5 s,
+    HalfCheetah 13.0 s vs 14.5 s). Pass ``workers=N`` on machines with more cores."""
+    return 1
 
 
 def _run_group(policy, env_id, group, processes, seed, target_return, max_steps, bar, env_factory=None,
