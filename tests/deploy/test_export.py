@@ -95,3 +95,12 @@ def test_export_bad_file(tmp_path):
     bad.write_bytes(b"not a policy")
     with pytest.raises(ValueError, match="not a policy written by defog export"):
         load_exported(bad)
+
+
+def test_export_cli_bad_checkpoint(tmp_path, capsys):
+    from torchrl_defog.cli import main
+
+    assert main(["export", str(tmp_path / "missing.pt"), "--out", str(tmp_path / "p.pt2")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "defog export: error:" in err[0] and "missing.pt" in err[0]
+    assert not (tmp_path / "p.pt2").exists()

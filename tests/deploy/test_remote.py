@@ -150,3 +150,11 @@ def test_defog_remote_cli(tiny_checkpoint, tmp_path):
     assert [r["link"] for r in rows] == ["bernoulli:0", "bernoulli:0.5", "bernoulli:0:16"]
     assert rows[1]["measured_loss"] > 0 and rows[2]["measured_delay_ms"] > 0
     assert (out / "remote.png").stat().st_size > 0 and (out / "remote.csv").exists()
+
+
+def test_defog_remote_cli_bad_checkpoint(tmp_path, capsys):
+    from torchrl_defog.cli import main
+
+    assert main(["remote", f"DeFog={tmp_path / 'nope.pt'}", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "defog remote: error: checkpoint" in err and "nope.pt" in err

@@ -19,7 +19,7 @@ def run(args) -> int:
 
     try:
         meta = export_policy(args.checkpoint, args.out, batch_size=args.batch_size, format=args.format)
-    except ValueError as err:
+    except (ValueError, FileNotFoundError) as err:
         if isinstance(err, CheckpointError):
             raise
         import sys

@@ -79,6 +79,9 @@ def run(args) -> int:
         name, sep, path = item.partition("=")
         if not sep:
             name, path = Path(item).parent.name or item, item
+        if not Path(path).is_file():
+            print(f"defog remote: error: checkpoint {path!r} does not exist", file=sys.stderr)
+            return 2
         named.append((name, path))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -92,7 +95,12 @@ def run(args) -> int:
         dt = env_dt(env)
         deadline = dt if args.deadline_ms is None else args.deadline_ms / 1000.0
         obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
-        proc, port = start_operator(path, dt=dt)
+        try:
+            proc, port = start_operator(path, dt=dt)
+        except (ValueError, OperatorLost) as err:
+            print(f"defog remote: error: {err}", file=sys.stderr)
+            env.close()
+            return 2 if isinstance(err, ValueError) else 3
         try:
             link = RobotLink(port, env=env_name, obs_dim=obs_dim, act_dim=act_dim, max_steps=args.max_steps)
             episode = 0
@@ -116,9 +124,9 @@ def run(args) -> int:
                       f"on time {row['on_time']:.2f}  lost {row['measured_loss']:.2f}  "
                       f"delay {row['measured_delay_ms']:.1f} ms", flush=True)
             link.close()
-        except OperatorLost as err:
+        except (OperatorLost, ValueError) as err:   # lost operator / refused at the handshake
             print(f"defog remote: error: {err}", file=sys.stderr)
-            return 3
+            return 3 if isinstance(err, OperatorLost) else 2
         finally:
             stop_operator(proc)
             env.close()
