@@ -112,3 +112,31 @@ def test_controller_age_equals_inference_wrapper_in_delay_env(tiny_checkpoint):
         out.append(ctrl.act(td["observation"][t], td["next", "reward"][t - 1, 0], age=int(span[t])))
     torch.testing.assert_close(torch.stack(out), td["action"][:T], atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(ctrl.held_return_to_go, td["return_to_go"][T - 1].reshape(1))
+
+
+def test_frame_delay_transform_batched_partial_resets():
+    from torchrl.envs import TransformedEnv
+
+    from torchrl_defog.envs import FrameDelayTransform
+
+    # two sub-envs with episodes of 3 and 5 steps; frame t of every episode is 1 step late (t >= 1)
+    env = TransformedEnv(CountingEnv([3, 5], batch_size=(2,)),
+                         FrameDelayTransform(2, delays=[0] + [1] * 20))
+    td = env.rollout(12, zero_policy, break_when_any_done=False)
+    obs = td["next", "observation"].squeeze(-1)
+    span = td["next", "drop_span"].squeeze(-1)
+    # the true count restarts after each episode end; the agent sees the previous frame (span 1),
+    # except at step 1 of an episode (frame 0 held: span 1 as well) - always count - 1, never negative
+    true = torch.stack([torch.tensor([1, 2, 3, 1, 2, 3, 1, 2, 3, 1, 2, 3]), torch.tensor([1, 2, 3, 4, 5, 1, 2, 3, 4, 5, 1, 2])])
+    assert torch.equal(span, torch.ones_like(span))
+    assert torch.equal(obs, (true - 1).float())
+    # the reset frame of a new episode is delivered at once (span 0) in the root after the reset
+    starts = td["observation"].squeeze(-1)[:, 1:][(true[:, :-1] == torch.tensor([[3], [5]]))]
+    assert bool((starts == 0).all())
+    # random delays and losses, batched: what is seen is always a frame of the current episode
+    env = TransformedEnv(CountingEnv([3, 5], batch_size=(2,)), FrameDelayTransform(2, drop_rate=0.3, seed=0))
+    td = env.rollout(12, zero_policy, break_when_any_done=False)
+    obs = td["next", "observation"].squeeze(-1)
+    span = td["next", "drop_span"].squeeze(-1)
+    assert bool((span > 0).any()) and bool((span <= true).all())
+    assert torch.equal(obs, (true - span).float())

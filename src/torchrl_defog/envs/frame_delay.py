@@ -161,7 +161,7 @@ class FrameDelayTransform(Transform):
         H = self.max_delay + 1
         self._t = self._t + 1
         t = self._t
-        self._arrive = torch.cat((self._t.unsqueeze(1) + self._draw(t), self._arrive[:, :-1]), dim=1)
+        self._arrive = torch.cat(((t + self._draw(t)).unsqueeze(1), self._arrive[:, :-1]), dim=1)
         ages = torch.arange(H).unsqueeze(0)                                 # [1, H]
         arrived = (self._arrive <= t.unsqueeze(1)) & (ages <= t.unsqueeze(1))  # frame t - a has arrived
         newest_age = torch.where(arrived, ages, torch.full_like(ages, H)).min(1).values  # H: none
