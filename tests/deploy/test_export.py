@@ -104,3 +104,26 @@ def test_export_cli_bad_checkpoint(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "defog export: error:" in err[0] and "missing.pt" in err[0]
     assert not (tmp_path / "p.pt2").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not (__import__("shutil").which("g++") or __import__("shutil").which("c++")),
+                    reason="AOTInductor needs a C++ compiler")
+def test_aoti_package_matches_eager(tmp_path):
+    """--format aoti (compiled, the fast one): same actions as the eager controller (~10 s)."""
+    from torchrl_defog.deploy import export_policy, load_exported
+    from torchrl_defog.modules import OnlineDeFogActor, make_defog_policy
+
+    cfg = OnlineDeFogActor.default_config()
+    cfg.n_embd, cfg.n_layer, cfg.n_head, cfg.n_inner = 16, 1, 1, 32
+    torch.manual_seed(0)
+    ctrl = DeFogController(make_defog_policy(OnlineDeFogActor(11, 3, cfg, max_drop_span=8).eval()), context_len=5)
+    assert export_policy(ctrl, tmp_path / "p.pt2", batch_size=2, format="aoti")["format"] == "aoti"
+    pol = load_exported(tmp_path / "p.pt2")
+    g = torch.Generator().manual_seed(1)
+    obs, d = torch.randn(10, 2, 11, generator=g), torch.rand(10, 2, generator=g) > 0.4
+    a, b = [pol.reset(obs[0], 100.0)], [ctrl.reset(obs[0], 100.0)]
+    for t in range(1, 10):
+        a.append(pol.act(obs[t], 1.0, delivered=d[t], age=int(t % 2)))
+        b.append(ctrl.act(obs[t], 1.0, delivered=d[t], age=int(t % 2)))
+    torch.testing.assert_close(torch.stack(a), torch.stack(b), atol=1e-5, rtol=1e-5)
