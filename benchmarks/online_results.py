@@ -38,6 +38,8 @@ def run_config(env, level, method, seed, args):
         online_steps=args.online_steps, online_updates_per_rollout=args.updates_per_rollout,
         online_target_scale=args.target_scale,
     )
+    if args.online_lr is not None:
+        kw.update(online_lr=args.online_lr)
     if args.offline_steps is not None:
         kw.update(steps=args.offline_steps, finetune_steps=args.offline_steps // 5)
     if method == "dt":  # the same offline gradient budget as DeFog's two stages
@@ -80,6 +82,7 @@ def main(argv=None):
     p.add_argument("--online-steps", type=int, default=2000)
     p.add_argument("--updates-per-rollout", type=int, default=100)
     p.add_argument("--target-scale", type=float, default=2.0)
+    p.add_argument("--online-lr", type=float, default=None, help="learning rate of the online stage (config online_lr)")
     p.add_argument("--offline-steps", type=int, default=None, help="main-stage steps (finetune: one fifth)")
     p.add_argument("--episodes", type=int, default=5)
     args = p.parse_args(argv)
