@@ -77,8 +77,10 @@ def main() -> None:
     ctrl, cfg = _policy(args.preset)
     step = ctrl.step_module
     obs = torch.randn(11)
-    inputs = (  # one on-time frame per stepobs.unsqueeze(0), torch.ones(1, dtype=torch.bool), torch.zeros(1, dtype=torch.long), torch.zeros(1),
-              torch.zeros(1, dtype=torch.bool), torch.full((1,), 3600.0), torch.full((1,), float("nan")))
+    inputs = (  # one on-time frame per step
+        obs.unsqueeze(0), torch.ones(1, dtype=torch.bool), torch.zeros(1, dtype=torch.long), torch.zeros(1),
+        torch.zeros(1, dtype=torch.bool), torch.full((1,), 3600.0), torch.full((1,), float("nan")),
+    )
     ctrl.reset(obs, 3600.0)
     results = {"controller": _time_steps(lambda: ctrl.act(obs, 1.0), args.reps),
                "step_eager": _time_steps(_stepper(step, inputs, step.initial_state(1)), args.reps)}
