@@ -14,6 +14,7 @@ markdown table on stdout.
 
     nice -n 10 python benchmarks/online_results.py --settings hopper:medium-replay --seeds 0 \\
         --dataset-root DATA --out outputs/online
+    python benchmarks/online_results.py --report outputs/online/summary.json   # across seeds
 """
 from __future__ import annotations
 
@@ -129,5 +130,40 @@ def main(argv=None):
             print(json.dumps(entry["online"], indent=1))
 
 
+def report(summary_path) -> str:
+    """Mean ± standard error over seeds of every (setting, agent, test drop rate) in a summary."""
+    import math
+
+    summary = json.loads(Path(summary_path).read_text())
+    by_setting = {}
+    for key, entry in summary.items():
+        setting = key.split("/seed")[0]
+        for name, row in entry.get("agents", {}).items():
+            for rate, value in row.items():
+                by_setting.setdefault(setting, {}).setdefault(name, {}).setdefault(rate, []).append(value)
+    lines = []
+    for setting, agents in by_setting.items():
+        seeds = max(len(v) for row in agents.values() for v in row.values())
+        lines += [f"## {setting} ({seeds} seeds; mean ± s.e. of the D4RL-normalised return)",
+                  "| agent | " + " | ".join(f"{r:g}" for r in RATES) + " |", "|---|" + "---|" * len(RATES)]
+        for name, row in agents.items():
+            cells = []
+            for r in RATES:
+                v = row.get(str(float(r)), row.get(str(r), []))
+                if not v:
+                    cells.append("-")
+                    continue
+                m = sum(v) / len(v)
+                se = math.sqrt(sum((x - m) ** 2 for x in v) / (len(v) - 1) / len(v)) if len(v) > 1 else 0.0
+                cells.append(f"{m:.1f} ± {se:.1f}")
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 if __name__ == "__main__":
-    main()
+    import sys
+
+    if len(sys.argv) == 3 and sys.argv[1] == "--report":
+        print(report(sys.argv[2]))
+    else:
+        main()
