@@ -15,6 +15,7 @@ markdown table on stdout.
     nice -n 10 python benchmarks/online_results.py --settings hopper:medium-replay --seeds 0 \\
         --dataset-root DATA --out outputs/online
     python benchmarks/online_results.py --report outputs/online/summary.json   # across seeds
+    python benchmarks/online_results.py --plot docs/online.png outputs/online/summary.json ...
 """
 from __future__ import annotations
 
@@ -160,10 +161,34 @@ def report(summary_path) -> str:
     return "\n".join(lines)
 
 
+def plot(summary_paths, path) -> Path:
+    """One panel per setting, one curve per agent (mean ± s.e. over seeds)."""
+    import math
+
+    from torchrl_defog.eval import plot_drop_curves
+
+    values = {}
+    for summary_path in summary_paths:
+        for key, entry in json.loads(Path(summary_path).read_text()).items():
+            setting = key.split("/seed")[0]
+            for name, row in entry.get("agents", {}).items():
+                for rate, v in row.items():
+                    values.setdefault((setting, name, float(rate)), []).append(v)
+    rows = []
+    for (setting, name, rate), v in values.items():
+        m = sum(v) / len(v)
+        se = math.sqrt(sum((x - m) ** 2 for x in v) / (len(v) - 1) / len(v)) if len(v) > 1 else 0.0
+        rows.append({"env": setting, "agent": name, "drop_rate": rate, "normalized_mean": m, "normalized_sem": se})
+    return plot_drop_curves(rows, path, normalized=True)
+
+
 if __name__ == "__main__":
     import sys
 
-    if len(sys.argv) == 3 and sys.argv[1] == "--report":
-        print(report(sys.argv[2]))
+    if len(sys.argv) >= 3 and sys.argv[1] == "--report":
+        for summary_path in sys.argv[2:]:
+            print(report(summary_path))
+    elif len(sys.argv) >= 4 and sys.argv[1] == "--plot":
+        print(plot(sys.argv[3:], sys.argv[2]))
     else:
         main()
