@@ -119,8 +119,10 @@ class RunConfig:
     online_drop_rate: Optional[float] = None
     """Drop rate of the collecting env and of the online buffer's train-time mask; None: the
     main-stage ``drop_rate`` (method defog) or 0 (method dt: ODT without dropping)."""
-    online_lr: Optional[float] = None
-    """Learning rate of the online stage (None: ``lr``); a fresh AdamW over all parameters."""
+    online_lr: Optional[float] = 1e-4
+    """Learning rate of the online stage (ODT's 1e-4; None: ``lr``); a fresh AdamW over all
+    parameters. At the small presets' ``lr`` (1e-3) the online stage collapsed the policy
+    (RESULTS.md)."""
     online_env: Optional[str] = None
     """Env stepped online (None: ``env``); its spaces must be the dataset's."""
     online_frames_per_batch: int = 50
