@@ -10,7 +10,6 @@ otherwise; see BENCHMARKS.md for the measurements behind the rule).
 from __future__ import annotations
 
 import contextlib
-from typing import Optional
 
 import torch
 
@@ -19,9 +18,6 @@ from ._validation import PRECISIONS, check_device_name, check_precision
 __all__ = ["DEVICES", "PRECISIONS", "resolve_device", "resolve_precision", "autocast", "cpu_has_amx_bf16"]
 
 DEVICES = ("auto", "cpu", "cuda", "cuda:N", "mps")
-# below this width bf16 autocast would not pay for its casts on CPU; with the bf16 residual
-# stream of the fast trunk it pays from the smallest preset on (BENCHMARKS.md)
-_CPU_BF16_MIN_HIDDEN = 0
 
 
 def resolve_device(name: str = "auto") -> torch.device:
@@ -54,7 +50,7 @@ def cpu_has_amx_bf16() -> bool:
     return False
 
 
-def resolve_precision(precision: str, device: torch.device, hidden: Optional[int] = None) -> str:
+def resolve_precision(precision: str, device: torch.device) -> str:
     """``"fp32"`` or ``"bf16"`` for ``precision`` on ``device`` (``"auto"``: see the module doc)."""
     check_precision(precision)
     if precision != "auto":
@@ -63,7 +59,7 @@ def resolve_precision(precision: str, device: torch.device, hidden: Optional[int
         return precision
     if device.type == "cuda":
         return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
-    if device.type == "cpu" and cpu_has_amx_bf16() and (hidden is None or hidden >= _CPU_BF16_MIN_HIDDEN):
+    if device.type == "cpu" and cpu_has_amx_bf16():
         return "bf16"
     return "fp32"
 

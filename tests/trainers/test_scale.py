@@ -207,7 +207,7 @@ def test_resolve_device_and_precision():
     assert resolve_precision("fp32", cpu) == "fp32" and resolve_precision("bf16", cpu) == "bf16"
     from torchrl_defog.devices import cpu_has_amx_bf16
 
-    assert resolve_precision("auto", cpu, hidden=64) == ("bf16" if cpu_has_amx_bf16() else "fp32")
+    assert resolve_precision("auto", cpu) == ("bf16" if cpu_has_amx_bf16() else "fp32")
     with pytest.raises(ValueError, match="precision must be one of"):
         resolve_precision("fp16", cpu)
 

@@ -69,9 +69,7 @@ class _DeFogActorBase(nn.Module):
         """The action-distribution parameters at slot ``position`` (int64 ``[*batch]``) of each
         context only (``forward(...)`` read at that slot, without aux outputs), computing the
         last block for that one state token: one action per env step."""
-        hidden = self.transformer.state_features_at(
-            observation, action, return_to_go, drop_span, timestep, mask, position=position
-        )
+        hidden = self.transformer.tokens(observation, action, return_to_go, drop_span, timestep, mask, position=position)
         return self._heads(hidden)
 
     def _features(self, observation, action, return_to_go, drop_span, timestep, mask):

@@ -77,7 +77,7 @@ class PixelDropSpanDecisionTransformer(DropSpanDecisionTransformer):
 
     def tokens(self, observation, action, return_to_go, drop_span=None, timestep=None, mask=None, position=None):
         """Trunk outputs ``[*batch, K, 3, n_embd]``; ``observation`` is ``[*batch, K, C, H, W]``
-        (``position``: the state token of that slot only, see ``state_features_at``)."""
+        (``position``: the state token of that slot only, as the parent's ``tokens``)."""
         if observation.ndim < 4 or tuple(observation.shape[-3:]) != self.frame_shape:
             raise ValueError(
                 f"observation must be [*batch, K, {', '.join(map(str, self.frame_shape))}] frames, "

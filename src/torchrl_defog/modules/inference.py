@@ -156,15 +156,14 @@ class DeFogInferenceWrapper(TensorDictModuleBase):
             sel = active.nonzero().squeeze(-1)
             if sel.numel() == n:
                 active = None
+        td, p = (policy_in, pos) if active is None else (policy_in[sel], pos[sel])
         if self._fast is None or self._net.training:
-            out = self.policy(policy_in if active is None else policy_in[sel]).get(self.out_action_key)
-            picked = out[rows, pos] if active is None else out[torch.arange(sel.numel(), device=rows.device), pos[sel]]
+            out = self.policy(td).get(self.out_action_key)
+            picked = out[torch.arange(td.shape[0], device=rows.device), p]
         else:
             # the net for the current slot only, then the policy's own distribution module
             # (interaction type, bounds and spec as in the full policy)
             net_module, prob = self._fast
-            td = policy_in if active is None else policy_in[sel]
-            p = pos if active is None else pos[sel]
             args = {arg: td.get(key) for arg, key in self.policy_keys.items()}
             params = self._net.forward_at(**args, position=p)
             params = params if isinstance(params, tuple) else (params,)

@@ -309,8 +309,12 @@ class DropSpanDecisionTransformer(DecisionTransformer):
         mask: torch.Tensor | None = None,
         position: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """Trunk outputs for all tokens, ``[*batch, K, 3, n_embd]`` in order (rtg, state, action)
-        (with ``position``: see :meth:`state_features_at`)."""
+        """Trunk outputs for all tokens, ``[*batch, K, 3, n_embd]`` in order (rtg, state, action).
+
+        With ``position`` (int64 ``[*batch]``): only the state-token feature of that slot of each
+        context, ``[*batch, n_embd]`` (``tokens(...)[..., position, 1, :]``), the last block then
+        computed for that one token (in eval mode on the fast trunk): what one action per env
+        step needs (:class:`~torchrl_defog.modules.DeFogInferenceWrapper`)."""
         self._check_inputs(observation, action, return_to_go, drop_span, timestep, mask)
         batch_shape, K = observation.shape[:-2], observation.shape[-2]
         s = self.embed_state(self.normalize_observation(observation))
@@ -345,23 +349,6 @@ class DropSpanDecisionTransformer(DecisionTransformer):
             return self._trunk(x, token_mask)
         attention_mask = None if token_mask is None else token_mask.long()
         return self.transformer(inputs_embeds=x, attention_mask=attention_mask)["last_hidden_state"]
-
-    def state_features_at(
-        self,
-        observation: torch.Tensor,
-        action: torch.Tensor,
-        return_to_go: torch.Tensor,
-        drop_span: torch.Tensor | None = None,
-        timestep: torch.Tensor | None = None,
-        mask: torch.Tensor | None = None,
-        *,
-        position: torch.Tensor,
-    ) -> torch.Tensor:
-        """The state-token feature of slot ``position`` (int64 ``[*batch]``) of each context,
-        ``[*batch, n_embd]``: ``forward(...)[..., position, :]`` computed for that token only in
-        the last block (in eval mode on the fast trunk), which is what one action per env step
-        needs (:class:`~torchrl_defog.modules.DeFogInferenceWrapper`)."""
-        return self.tokens(observation, action, return_to_go, drop_span, timestep, mask, position=position)
 
     def _trunk(self, x: torch.Tensor, token_mask: torch.Tensor | None, query: torch.Tensor | None = None) -> torch.Tensor:
         """GPT-2's forward (pre-LN blocks, learned positions) on ``self.transformer``'s parameters.
@@ -399,6 +386,24 @@ class DropSpanDecisionTransformer(DecisionTransformer):
             def norm(inp, ln):
                 return F.layer_norm(inp, ln.normalized_shape, cast(ln.weight), cast(ln.bias), ln.eps)
 
+            def block(x_q, x, blk, allowed):
+                """One GPT-2 block for the tokens ``x_q`` (all of ``x``, or one per sequence)
+                attending to every token of ``x``."""
+                attn, hx = blk.attn, norm(x, blk.ln_1)
+                if x_q is x:
+                    q, k, v = linear(hx, attn.c_attn).split(h, dim=-1)
+                else:  # keys and values of all tokens, the query of the selected ones only
+                    w, bias = cast(attn.c_attn.weight), cast(attn.c_attn.bias)
+                    k, v = torch.addmm(bias[h:], hx.reshape(-1, h), w[:, h:]).view(B, T, 2 * h).split(h, dim=-1)
+                    q = torch.addmm(bias[:h], norm(x_q, blk.ln_1).reshape(-1, h), w[:, :h]).view(x_q.shape)
+                q, k, v = (t.view(B, t.shape[1], -1, attn.head_dim).transpose(1, 2) for t in (q, k, v))
+                y = _attention(q, k, v, allowed, attn.attn_dropout, attn.scaling)
+                y = y.transpose(1, 2).reshape(x_q.shape)
+                x_q = x_q + _dropout(linear(y, attn.c_proj), attn.resid_dropout)
+                mlp = blk.mlp
+                m = mlp.act(linear(norm(x_q, blk.ln_2), mlp.c_fc))
+                return x_q + _dropout(linear(m, mlp.c_proj), mlp.dropout)
+
             x = _dropout(x + cast(gpt.wpe.weight[:T]), gpt.drop)
             allowed = None
             if token_mask is not None:
@@ -408,38 +413,18 @@ class DropSpanDecisionTransformer(DecisionTransformer):
                 causal = torch.ones(T, T, dtype=torch.bool, device=x.device).tril()
                 allowed = (causal & (token_mask.bool().unsqueeze(-2) | eye)).unsqueeze(1)
             blocks = list(gpt.h)
-            if query is not None:
-                blocks, last = blocks[:-1], blocks[-1]
-            for block in blocks:
-                attn = block.attn
-                q, k, v = linear(norm(x, block.ln_1), attn.c_attn).split(h, dim=-1)
-                q, k, v = (t.view(B, T, -1, attn.head_dim).transpose(1, 2) for t in (q, k, v))
-                y = _attention(q, k, v, allowed, attn.attn_dropout, attn.scaling)
-                x = x + _dropout(linear(y.transpose(1, 2).reshape(B, T, h), attn.c_proj), attn.resid_dropout)
-                mlp = block.mlp
-                m = mlp.act(linear(norm(x, block.ln_2), mlp.c_fc))
-                x = x + _dropout(linear(m, mlp.c_proj), mlp.dropout)
+            for blk in blocks if query is None else blocks[:-1]:
+                x = block(x, x, blk, allowed)
             if query is None:
                 return norm(x, gpt.ln_f)
-            # the last block for one token per sequence (eval: no dropout)
-            attn, rows = last.attn, torch.arange(B, device=x.device)
-            w, b = cast(attn.c_attn.weight), cast(attn.c_attn.bias)
-            hx = norm(x, last.ln_1)
-            kv = torch.addmm(b[h:], hx.reshape(-1, h), w[:, h:]).view(B, T, 2 * h)
-            x_q = x[rows, query]  # [B, h]
-            q = torch.addmm(b[:h], hx[rows, query], w[:, :h])
-            k, v = kv.split(h, dim=-1)
-            q = q.view(B, 1, -1, attn.head_dim).transpose(1, 2)
-            k, v = (t.view(B, T, -1, attn.head_dim).transpose(1, 2) for t in (k, v))
-            keys = torch.arange(T, device=x.device)
-            allowed = keys.unsqueeze(0) <= query.unsqueeze(1)  # causal, [B, T]
-            if token_mask is not None:
-                allowed = allowed & (token_mask.bool() | (keys.unsqueeze(0) == query.unsqueeze(1)))
-            y = F.scaled_dot_product_attention(q, k, v, attn_mask=allowed.view(B, 1, 1, T), scale=attn.scaling)
-            x_q = x_q + linear(y.reshape(B, h), attn.c_proj)
-            mlp = last.mlp
-            x_q = x_q + linear(mlp.act(linear(norm(x_q, last.ln_2), mlp.c_fc)), mlp.c_proj)
-            return norm(x_q, gpt.ln_f)
+            # the last block for one token per sequence: its row of the attention mask
+            rows = torch.arange(B, device=x.device)
+            if allowed is None:
+                q_allowed = torch.arange(T, device=x.device).unsqueeze(0) <= query.unsqueeze(1)
+            else:
+                q_allowed = allowed[rows, 0, query]
+            x_q = block(x[rows, query].unsqueeze(1), x, blocks[-1], q_allowed.view(B, 1, 1, T))
+            return norm(x_q.squeeze(1), gpt.ln_f)
 
     def forward(
         self,

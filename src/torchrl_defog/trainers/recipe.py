@@ -179,7 +179,7 @@ def run_device(cfg: RunConfig, dist: Optional[DistInfo] = None):
         device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", dist.rank)))
     if device.type == "cuda":
         torch.cuda.set_device(device)
-    return device, resolve_precision(cfg.precision, device, cfg.hidden)
+    return device, resolve_precision(cfg.precision, device)
 
 
 @locked_run

@@ -193,9 +193,10 @@ class OfflineTrainer:
         self.precision = precision
         self.compile = bool(compile)
         self._compiled: List[torch.nn.Module] = []
+        self._compile_pending = False  # the next forward is the first compiled one
         on_cpu = self.device is None or self.device.type == "cpu"
         self.check_every = int(check_every) if check_every else (1 if on_cpu else 50)
-        self._finite: List[torch.Tensor] = []  # deferred non-finite checks: (step, flag)
+        self._finite: List[torch.Tensor] = []  # deferred non-finite flags of steps _finite_from, ...
         self._finite_from = 0
         self.corrupted_at: Optional[int] = None
         self.loss_module = loss_module
@@ -273,10 +274,11 @@ class OfflineTrainer:
 
         device = self.device or batch.device or torch.device("cpu")
         with autocast(device, self.precision):
-            if not (self.compile and self._compiled and not getattr(self, "_compile_checked", False)):
+            if not self._compile_pending:
                 return self._forward_module()(batch)
+            self._compile_pending = False
             try:  # the first compiled call: compilation happens (and may fail) here
-                out = self._forward_module()(batch)
+                return self._forward_module()(batch)
             except Exception as err:  # noqa: BLE001 - any compiler failure falls back to eager
                 import warnings
 
@@ -286,9 +288,7 @@ class OfflineTrainer:
                     stacklevel=3,
                 )
                 self._uncompile()
-                out = self._forward_module()(batch)
-            self._compile_checked = True
-            return out
+                return self._forward_module()(batch)
 
     def _check_finite(self, loss: torch.Tensor) -> None:
         if self.check_every <= 1:
@@ -322,12 +322,13 @@ class OfflineTrainer:
             if getattr(module, "_defog_compilable", False):
                 module.compile(dynamic=False)
                 self._compiled.append(module)
-        self._compile_checked = False
+        self._compile_pending = bool(self._compiled)
 
     def _uncompile(self) -> None:
         for module in self._compiled:
             module._compiled_call_impl = None  # back to eager (nn.Module.compile's hook)
         self._compiled = []
+        self._compile_pending = False
 
     def _forward_module(self):
         if not self.distributed:
