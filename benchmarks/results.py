@@ -1,139 +1,278 @@
-"""Reproduce RESULTS.md: return versus test drop rate for DeFog, DeFog without finetuning and DT.
+"""Reproduce RESULTS.md: the paper's Figure 3 (return versus test drop rate) on nine datasets.
 
-For every env and seed: regenerate the medium dataset from the bundled behaviour policy, train
-DeFog (main + freeze-trunk) and a vanilla DT with the ``<env>-medium-small`` preset, evaluate the
-three agents at test drop rates 0.0 ... 0.9, then aggregate over seeds, plot and check the
-paper's claims. Every finished piece is reused on a re-run (training resumes from its
-checkpoint), so the script can be interrupted and restarted.
+For every setting (env x level), seed and run: regenerate the dataset from the bundled
+behaviour policy, train the run with the ``<env>-<level>-<budget>`` preset, then sweep each agent
+the run yields over test drop rates 0.0 ... 0.9 and write the sweep to its own JSON file.
 
-    python benchmarks/results.py --envs hopper walker2d halfcheetah --seeds 0 1 2 --workers 2
+Runs and the agents they yield:
 
-Each worker process uses one torch thread (two small-model workers on two cores beat one
-two-thread worker).
+    defog          DeFog (main + freeze-trunk) -> "DeFog", and its main.pt -> "DeFog (main)"
+    dt             vanilla Decision Transformer -> "DT"
+    td3bc          TD3+BC on clean data -> "TD3+BC"
+    td3bc_masked   TD3+BC on data dropped at the preset's rate (Appendix C.1) -> "TD3+BC (masked)"
+    markov         DeFog, main-stage mask Markov (p1, p2) = (0.2, 0.9) (Appendix C.2)
+    ft_drop_span   freeze-trunk stage on the defog run's main.pt, drop-span embedding only (C.3)
+    ft_action_head freeze-trunk stage on the defog run's main.pt, action head only (C.3)
+    schedule       DeFog with the main-stage rate rising linearly from 0 to the preset's rate
+
+Everything finished is skipped on a re-run (a training run resumes from its checkpoint, a sweep
+file that exists is kept), and any subset can be given, so the table can be built over several
+sittings and in two processes at once (give them disjoint subsets, or the same one: a run being
+trained by the other process is locked and skipped). ``--report-only`` regenerates RESULTS.md,
+the summary JSON and the figures from whatever per-run sweep files exist.
+
+    python benchmarks/results.py --workers 2                       # the whole table (~3 h here)
+    python benchmarks/results.py --envs walker2d --levels expert --runs markov ft_drop_span ft_action_head
+    python benchmarks/results.py --report-only
+
+Each worker process uses one torch thread (two one-thread workers on two cores beat one
+two-thread worker at these model sizes).
 """
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
-import subprocess
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-AGENTS = ("DeFog", "DeFog (no finetune)", "DT")
+ENVS = ("hopper", "walker2d", "halfcheetah")
+LEVELS = ("expert", "medium", "medium-replay")
+MAIN_RUNS = ("defog", "dt", "td3bc", "td3bc_masked")
+ABLATION_RUNS = ("markov", "ft_drop_span", "ft_action_head", "schedule")
+# run -> [(agent name, checkpoint file)]
+AGENTS_OF = {
+    "defog": [("DeFog", "final.pt"), ("DeFog (main)", "main.pt")],
+    "dt": [("DT", "final.pt")],
+    "td3bc": [("TD3+BC", "final.pt")],
+    "td3bc_masked": [("TD3+BC (masked)", "final.pt")],
+    "markov": [("DeFog Markov 0.2/0.9", "final.pt"), ("DeFog Markov 0.2/0.9 (main)", "main.pt")],
+    "ft_drop_span": [("DeFog f/drop-span", "final.pt")],
+    "ft_action_head": [("DeFog f/action-head", "final.pt")],
+    "schedule": [("DeFog 0-to-rate schedule", "final.pt"), ("DeFog 0-to-rate schedule (main)", "main.pt")],
+}
+MAIN_AGENTS = ("DeFog", "DeFog (main)", "DT", "TD3+BC", "TD3+BC (masked)")
+MARKOV = (0.2, 0.9)
 
 
-def _job(env: str, seed: int, out: str, episodes: int, steps, finetune_steps, rates, max_steps) -> str:
-    """Train the two runs of (env, seed) and sweep the three agents; returns a log line."""
+def slug(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name).strip("_")
+
+
+def run_config(setting: str, seed: int, run: str, out: Path, budget: str, td3bc_steps: int, overrides=None):
+    """The RunConfig of one run (the preset, ``overrides``, then what the run changes)."""
+    from torchrl_defog.configs import get_preset
+
+    cfg = get_preset(f"{setting}-{budget}", seed=seed, dataset_root=str(out / "data"), logger="csv",
+                     num_threads=1, eval_every=0, **(overrides or {}))
+    if run == "defog":
+        return cfg
+    if run == "dt":
+        return cfg.replace(method="dt")
+    if run in ("td3bc", "td3bc_masked"):
+        return cfg.replace(method=run, steps=td3bc_steps)
+    if run == "markov":
+        return cfg.replace(markov_drop=MARKOV)
+    if run in ("ft_drop_span", "ft_action_head"):
+        main = run_dir(out, setting, seed, "defog") / "main.pt"
+        return cfg.replace(steps=0, init_from=str(main), finetune_train=(run[3:],))
+    if run == "schedule":
+        return cfg.replace(drop_rate_start=0.0)
+    raise ValueError(f"unknown run {run!r}; known: {MAIN_RUNS + ABLATION_RUNS}")
+
+
+def run_dir(out: Path, setting: str, seed: int, run: str) -> Path:
+    return out / "runs" / setting / f"seed{seed}" / run
+
+
+def sweep_path(out: Path, setting: str, seed: int, agent: str) -> Path:
+    return out / "sweeps" / setting / f"seed{seed}" / f"{slug(agent)}.json"
+
+
+def _ensure_dataset(out: Path, setting: str, size=None) -> None:
+    from torchrl_defog.datasets import collect_dataset, dataset_id_for
+
+    env, level = setting.split("-", 1)
+    if (out / "data" / dataset_id_for(env, level)).exists():
+        return
+    try:
+        collect_dataset(env, level, seed=0, out=out / "data", progress=False, **({"size": size} if size else {}))
+    except FileExistsError:
+        pass  # another worker made it meanwhile
+
+
+def _job(setting: str, seed: int, run: str, out: str, budget: str, episodes: int, rates, max_steps: int,
+         td3bc_steps: int, wait_s: float, overrides=None, dataset_size=None) -> str:
+    """Train one run (or resume it) and sweep the agents it yields; returns a log line."""
     import torch
 
     torch.set_num_threads(1)
-    from torchrl_defog.configs import get_preset
-    from torchrl_defog.datasets import collect_dataset, dataset_id_for
+    from torchrl_defog.errors import LockedError
     from torchrl_defog.eval import evaluate_drop_rates
     from torchrl_defog.trainers.recipe import load_agent, train_run
 
     t0 = time.perf_counter()
     out = Path(out)
-    data_root = out / "data"
-    if not (data_root / dataset_id_for(env, "medium")).exists():
+    todo = [(a, f) for a, f in AGENTS_OF[run] if not sweep_path(out, setting, seed, a).exists()]
+    if not todo:
+        return f"{setting} seed {seed} {run}: already done"
+    _ensure_dataset(out, setting, dataset_size)
+    cfg = run_config(setting, seed, run, out, budget, td3bc_steps, overrides)
+    if cfg.init_from:  # the finetune variants start from the defog run's main stage
+        deadline = time.monotonic() + wait_s
+        while not Path(cfg.init_from).exists():
+            if time.monotonic() > deadline:
+                return f"{setting} seed {seed} {run}: SKIPPED: {cfg.init_from} not there after {wait_s:.0f} s"
+            time.sleep(10)
+    rd = run_dir(out, setting, seed, run)
+    trained = 0.0
+    if not (rd / "final.pt").exists():
         try:
-            collect_dataset(env, "medium", seed=0, out=data_root, progress=False)
-        except FileExistsError:
-            pass  # another worker made it meanwhile
-    overrides = dict(seed=seed, dataset_root=str(data_root), logger="csv", num_threads=1)
-    if steps:
-        overrides["steps"] = steps
-    if finetune_steps is not None:
-        overrides["finetune_steps"] = finetune_steps
-    base = get_preset(f"{env}-medium-small", **overrides)
-    ckpts = {}
-    for method in ("defog", "dt"):
-        run_dir = out / "runs" / env / f"seed{seed}" / method
-        if not (run_dir / "final.pt").exists():
-            train_run(base.replace(method=method), run_dir,
-                      resume=(run_dir / "checkpoint.pt").exists(), progress=False)
-        ckpts[method] = run_dir
-    specs = {"DeFog": ckpts["defog"] / "final.pt", "DeFog (no finetune)": ckpts["defog"] / "main.pt",
-             "DT": ckpts["dt"] / "final.pt"}
-    for name, path in specs.items():
-        js = out / "sweeps" / env / f"seed{seed}" / f"{name.replace(' ', '_').replace('(', '').replace(')', '')}.json"
-        if js.exists():
-            continue
-        agent = load_agent(path, name=name)
-        sweep = evaluate_drop_rates(agent.inference, env, drop_rates=rates, episodes=episodes,
-                                    seed=1000 + seed, target_return=base.target_return,
-                                    max_steps=max_steps, agent=name, progress=False)
-        sweep.to_json(js)
-    return f"{env} seed {seed}: done in {time.perf_counter() - t0:.0f} s"
+            train_run(cfg, rd, resume=(rd / "checkpoint.pt").exists() or (rd / "config.json").exists(),
+                      progress=False)
+        except LockedError as err:
+            return f"{setting} seed {seed} {run}: SKIPPED (another process trains it): {err}"
+        trained = time.perf_counter() - t0
+    for agent_name, fname in todo:
+        agent = load_agent(rd / fname, name=agent_name)
+        sweep = evaluate_drop_rates(agent.inference, cfg.env, drop_rates=rates, episodes=episodes,
+                                    seed=1000 + seed, target_return=cfg.target_return,
+                                    max_steps=max_steps, agent=agent_name, progress=False)
+        path = sweep_path(out, setting, seed, agent_name)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".json.tmp")
+        sweep.to_json(tmp)
+        os.replace(tmp, path)
+    total = time.perf_counter() - t0
+    timing = {"train_s": round(trained, 1), "total_s": round(total, 1)}
+    (rd / "timing.json").write_text(json.dumps(timing))
+    return f"{setting} seed {seed} {run}: done (train {trained:.0f} s, total {total:.0f} s)"
 
 
-def _claims(rows, env):
-    by = {(r["agent"], round(r["drop_rate"], 3)): r for r in rows if r["env"] == env}
+# -- report -----------------------------------------------------------------------------------
+def load_rows(out: Path):
+    """Per-seed summary rows of every sweep file, ``env`` set to the setting name."""
+    from torchrl_defog.eval import DropRateSweep
+
+    rows = []
+    for js in sorted((out / "sweeps").glob("*/seed*/*.json")):
+        setting, seed = js.parent.parent.name, int(js.parent.name[4:])
+        for r in DropRateSweep.from_json(js).summary():
+            rows.append({**r, "env": setting, "seed": seed})
+    return rows
+
+
+def claims(agg, setting):
+    """The paper's three claims on one setting: (name, pass or None if data missing, detail)."""
+    by = {(r["agent"], round(r["drop_rate"], 3)): r for r in agg if r["env"] == setting}
 
     def m(agent, rate):
-        return by[(agent, rate)]["return_mean"]
+        r = by.get((agent, rate))
+        return None if r is None else r["normalized_mean"]
 
     out = []
     d0, t0 = m("DeFog", 0.0), m("DT", 0.0)
-    ok1 = d0 >= 0.9 * t0
-    out.append(("1. DeFog at 0.0 within 10% of DT at 0.0 (or above)",
-                ok1, f"DeFog {d0:.0f} vs DT {t0:.0f} ({100 * (d0 - t0) / max(abs(t0), 1e-9):+.1f}%)"))
+    if None in (d0, t0):
+        out.append(("1", None, "missing"))
+    else:
+        out.append(("1", d0 >= t0 - 0.1 * abs(t0), f"{d0:.1f} vs {t0:.1f}"))
     d8, t8 = m("DeFog", 0.8), m("DT", 0.8)
-    ok2 = d8 >= 0.7 * d0 and t8 <= 0.4 * t0
-    out.append(("2. DeFog keeps >= 70% of its 0.0 score at 0.8; DT keeps <= 40%",
-                ok2, f"DeFog {100 * d8 / d0:.0f}% ({d8:.0f}/{d0:.0f}), DT {100 * t8 / t0:.0f}% ({t8:.0f}/{t0:.0f})"))
-    rates = sorted({k[1] for k in by})
-    diffs = [m("DeFog", r) - m("DeFog (no finetune)", r) for r in rates]
-    high = [m("DeFog", r) - m("DeFog (no finetune)", r) for r in rates if r >= 0.7]
-    mean_all = sum(diffs) / len(diffs)
-    mean_high = sum(high) / max(len(high), 1)
-    noft0 = m("DeFog (no finetune)", 0.0)
-    ok3 = mean_all >= -0.05 * max(abs(noft0), 1.0) and mean_high > 0
-    out.append(("3. finetuning does not hurt (mean over rates) and helps at drop >= 0.7",
-                ok3, f"mean gain {mean_all:+.0f}, mean gain at >= 0.7 {mean_high:+.0f}"))
+    if None in (d0, t0, d8, t8):
+        out.append(("2", None, "missing"))
+    else:
+        kd, kt = d8 / d0 if d0 > 0 else float("nan"), t8 / t0 if t0 > 0 else float("nan")
+        ok = d0 > 0 and t0 > 0 and kd >= 0.7 and kt <= 0.4
+        out.append(("2", ok, f"DeFog {100 * kd:.0f}%, DT {100 * kt:.0f}%"))
+    rates = sorted({k[1] for k in by if k[0] == "DeFog"})
+    pairs = [(m("DeFog", r), m("DeFog (main)", r)) for r in rates]
+    if not rates or any(None in p for p in pairs):
+        out.append(("3", None, "missing"))
+    else:
+        diffs = [a - b for a, b in pairs]
+        high = [a - b for (a, b), r in zip(pairs, rates) if r >= 0.7]
+        mean_all, mean_high = sum(diffs) / len(diffs), sum(high) / max(len(high), 1)
+        ok = mean_all >= -0.05 * max(abs(m("DeFog (main)", 0.0)), 1.0) and mean_high > 0
+        out.append(("3", ok, f"{mean_all:+.1f} all, {mean_high:+.1f} at >= 0.7"))
     return out
 
 
-def write_report(out: Path, envs, seeds, episodes, command: str, seconds: float) -> Path:
-    from torchrl_defog.eval import DropRateSweep, aggregate_seeds, plot_drop_curves
-
-    rows = []
-    for env in envs:
-        for seed in seeds:
-            for js in sorted((out / "sweeps" / env / f"seed{seed}").glob("*.json")):
-                rows += DropRateSweep.from_json(js).summary()
-    agg = aggregate_seeds(rows)
-    png = plot_drop_curves(agg, out / "results.png", normalized=True)
-    lines = [
-        "# Results: return versus test drop rate (MuJoCo, `small` preset)",
-        "",
-        f"Produced by `{command}` ({seconds / 60:.0f} min on 2 CPU cores).",
-        f"Datasets: the project's own medium datasets (`defog collect --env <env> --level medium`),",
-        f"seeds {list(seeds)}, {episodes} evaluation episodes per drop rate and seed, D4RL-normalised",
-        "score (mean over seeds, ± standard error across seeds).",
-        "",
-        f"![return versus drop rate]({png.name})",
-        "",
-    ]
-    for env in envs:
-        env_rows = [r for r in agg if r["env"] == env]
-        if not env_rows:
+def _table(agg, setting, agents):
+    rows = [r for r in agg if r["env"] == setting]
+    rates = sorted({r["drop_rate"] for r in rows})
+    lines = ["| agent | " + " | ".join(f"{r:g}" for r in rates) + " | seeds |", "|---|" + "---|" * (len(rates) + 1)]
+    for agent in agents:
+        ar = {r["drop_rate"]: r for r in rows if r["agent"] == agent}
+        if not ar:
             continue
-        rates = sorted({r["drop_rate"] for r in env_rows})
-        lines += [f"## {env}-medium", "", "| agent | " + " | ".join(f"{r:g}" for r in rates) + " |",
-                  "|---|" + "---|" * len(rates)]
-        for agent in AGENTS:
-            cells = []
-            for rate in rates:
-                rr = [r for r in env_rows if r["agent"] == agent and r["drop_rate"] == rate]
-                cells.append(f"{rr[0]['normalized_mean']:.1f} ± {rr[0]['normalized_sem']:.1f}" if rr else "-")
-            lines.append(f"| {agent} | " + " | ".join(cells) + " |")
-        lines += ["", "Claims of the paper (raw returns, mean over seeds):", ""]
-        for claim, ok, detail in _claims(env_rows, env):
-            lines.append(f"- **{'PASS' if ok else 'FAIL'}** {claim}: {detail}")
+        cells = [f"{ar[d]['normalized_mean']:.1f} ± {_sem(ar[d])}" if d in ar else "-" for d in rates]
+        lines.append(f"| {agent} | " + " | ".join(cells) + f" | {max(r['seeds'] for r in ar.values())} |")
+    return lines
+
+
+def _sem(r) -> str:
+    v = r.get("normalized_sem")
+    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.1f}"
+
+
+def _timing(out: Path):
+    per_run = {}
+    for tj in (out / "runs").glob("*/seed*/*/timing.json"):
+        per_run.setdefault(tj.parent.name, []).append(json.loads(tj.read_text()))
+    return per_run
+
+
+def write_report(out: Path, budget: str, episodes: int, command: str) -> Path:
+    from torchrl_defog.eval import aggregate_seeds, plot_drop_grid
+
+    rows = load_rows(out)
+    if not rows:
+        raise SystemExit(f"no sweep files under {out / 'sweeps'}: run the table first")
+    agg = aggregate_seeds(rows)
+    settings = [f"{e}-{lv}" for e in ENVS for lv in LEVELS]
+    present = [s for s in settings if any(r["env"] == s for r in agg)]
+    main_rows = [r for r in agg if r["agent"] in MAIN_AGENTS]
+    grid = plot_drop_grid(main_rows, out / "results_grid.png", panels=settings, agents=list(MAIN_AGENTS),
+                          title=f"return versus test drop rate ({budget} budget, mean ± s.e. over seeds)")
+    lines = [
+        f"# Results: return versus test drop rate, nine MuJoCo datasets (`{budget}` preset)",
+        "",
+        f"Produced by `{command}`; D4RL-normalised score, mean ± standard error across seeds,",
+        f"{episodes} evaluation episodes per test drop rate and seed.",
+        "",
+        f"![return versus drop rate]({grid.name})",
+        "",
+        "## The paper's claims, per setting",
+        "",
+        "1: DeFog at drop 0 within 10% of DT at 0 (or above). 2: DeFog keeps >= 70% of its drop-0 score",
+        "at 0.8 while DT keeps <= 40%. 3: finetuning does not hurt on average and helps at >= 0.7.",
+        "",
+        "| setting | claim 1 | claim 2 | claim 3 |",
+        "|---|---|---|---|",
+    ]
+    for s in present:
+        cells = [("PASS" if ok else "FAIL" if ok is not None else "–") + f" ({d})" for _, ok, d in claims(agg, s)]
+        lines.append(f"| {s} | " + " | ".join(cells) + " |")
+    lines.append("")
+    for s in present:
+        lines += [f"## {s}", ""] + _table(agg, s, list(MAIN_AGENTS)) + [""]
+    extra = sorted({r["agent"] for r in agg} - set(MAIN_AGENTS))
+    ablation_settings = [s for s in present if any(r["env"] == s and r["agent"] in extra for r in agg)]
+    for s in ablation_settings:
+        ab_agents = ["DeFog", "DeFog (main)"] + extra
+        png = plot_drop_grid([r for r in agg if r["env"] == s and r["agent"] in ab_agents],
+                             out / f"ablation_{s}.png", panels=[s], agents=ab_agents, ncols=1,
+                             title=f"{s}: ablations")
+        lines += [f"## Ablations on {s}", "", f"![ablations]({png.name})", ""] + _table(agg, s, ab_agents) + [""]
+    timing = _timing(out)
+    if timing:
+        lines += ["## Cost per run (one CPU thread, training + sweeps)", "", "| run | runs | train s (mean) | total s (mean) |",
+                  "|---|---|---|---|"]
+        for run, ts in sorted(timing.items()):
+            tr = [t["train_s"] for t in ts if t["train_s"] > 0]
+            lines.append(f"| {run} | {len(ts)} | {sum(tr) / max(len(tr), 1):.0f} | {sum(t['total_s'] for t in ts) / len(ts):.0f} |")
         lines.append("")
     path = out / "RESULTS.md"
     path.write_text("\n".join(lines))
@@ -141,36 +280,70 @@ def write_report(out: Path, envs, seeds, episodes, command: str, seconds: float)
     return path
 
 
+def jobs_for(args):
+    settings = [f"{e}-{lv}" for e in args.envs for lv in args.levels]
+    jobs = []
+    for seed in args.seeds:  # seed-major: a finished seed is a complete figure
+        for s in settings:
+            for run in args.runs:
+                if run == "schedule":
+                    from torchrl_defog.configs import get_preset
+
+                    if get_preset(f"{s}-{args.budget}").drop_rate < 0.9:
+                        continue  # the variant is for the settings trained at 0.9
+                jobs.append((s, seed, run))
+    # the finetune variants wait for their defog run: queue them last
+    return sorted(jobs, key=lambda j: j[2].startswith("ft_"))
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--envs", nargs="+", default=["hopper", "walker2d", "halfcheetah"])
+    p.add_argument("--envs", nargs="+", default=list(ENVS), choices=ENVS)
+    p.add_argument("--levels", nargs="+", default=list(LEVELS), choices=LEVELS)
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    p.add_argument("--runs", nargs="+", default=list(MAIN_RUNS), choices=MAIN_RUNS + ABLATION_RUNS)
+    p.add_argument("--budget", default="base", choices=("small", "base"), help="preset family")
     p.add_argument("--episodes", type=int, default=10)
-    p.add_argument("--steps", type=int, default=None, help="override main-stage steps")
-    p.add_argument("--finetune-steps", type=int, default=None)
+    p.add_argument("--td3bc-steps", type=int, default=3000, help="TD3+BC critic updates")
     p.add_argument("--max-steps", type=int, default=1000)
     p.add_argument("--rates", default="0,0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9")
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--out", default="outputs/results")
+    p.add_argument("--wait", type=float, default=3600.0, help="seconds a finetune variant waits for its main stage")
+    p.add_argument("--out", default="outputs/results-base")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a config field of every run (smoke runs, probes)")
+    p.add_argument("--dataset-size", default=None, help="collect_dataset size (e.g. tiny, for smoke runs)")
     p.add_argument("--report-only", action="store_true")
     args = p.parse_args(argv)
+    from torchrl_defog.configs import RunConfig, parse_override
+
+    overrides = {}
+    for item in args.set:
+        if "=" not in item:
+            p.error(f"--set expects FIELD=VALUE, got {item!r}")
+        name, value = item.split("=", 1)
+        try:
+            overrides[name] = parse_override(RunConfig, name, value)
+        except ValueError as err:
+            p.error(str(err))
     rates = [float(r) for r in args.rates.split(",")]
     out = Path(args.out)
-    t0 = time.perf_counter()
     if not args.report_only:
-        jobs = [(env, seed) for seed in args.seeds for env in args.envs]
+        jobs = jobs_for(args)
         os.environ.setdefault("OMP_NUM_THREADS", "1")
+        t0 = time.perf_counter()
         with ProcessPoolExecutor(max_workers=args.workers) as pool:
-            futs = [pool.submit(_job, env, seed, str(out), args.episodes, args.steps, args.finetune_steps,
-                                rates, args.max_steps) for env, seed in jobs]
-            for (env, seed), f in zip(jobs, futs):
+            futs = {pool.submit(_job, s, seed, run, str(out), args.budget, args.episodes, rates, args.max_steps,
+                                args.td3bc_steps, args.wait, overrides, args.dataset_size): (s, seed, run) for s, seed, run in jobs}
+            for f in futs:  # in submission order; each line as soon as its job (and those before) ended
+                s, seed, run = futs[f]
                 try:
-                    print(f.result(), flush=True)
+                    print(f"[{(time.perf_counter() - t0) / 60:5.1f} min] {f.result()}", flush=True)
                 except Exception as err:  # report and go on with the other jobs
-                    print(f"{env} seed {seed}: FAILED: {type(err).__name__}: {err}", flush=True)
+                    print(f"{s} seed {seed} {run}: FAILED: {type(err).__name__}: {err}", flush=True)
     command = "python benchmarks/results.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    path = write_report(out, args.envs, args.seeds, args.episodes, command.strip(), time.perf_counter() - t0)
-    print(path.read_text())
+    path = write_report(out, args.budget, args.episodes, command.strip())
+    print(f"wrote {path}")
     return 0
 
 

@@ -2,8 +2,9 @@
 
 A :class:`RunConfig` holds everything one training run needs (dataset, model, optimisation, the
 two DeFog stages, evaluation). Presets are named ``<env>-<level>`` (the paper's Appendix B
-table, full-size model) and ``<env>-<level>-small`` (same drop rates and target, a model and
-step budget sized for 2 CPU cores). Every field can be overridden, e.g. from the CLI with
+table, full-size model), ``<env>-<level>-small`` (same drop rates and target, a model and
+step budget sized for 2 CPU cores) and ``<env>-<level>-base`` (3x the small training compute,
+the budget of RESULTS.md's nine-setting table). Every field can be overridden, e.g. from the CLI with
 ``--set steps=2000`` or ``--steps 2000``.
 
 Examples:
@@ -88,6 +89,11 @@ class RunConfig:
     """Re-draw the dataset drop mask every this many sampled batches (paper: 100)."""
     length_weighted: bool = True
     """Draw trajectories in proportion to their length (authors' choice)."""
+    markov_drop: Optional[Tuple[float, float]] = None
+    """If set, ``(p1, p2)``: the main-stage train-time mask is the two-state Markov process of the
+    paper's Appendix C.2 (:class:`~torchrl_defog.MarkovDrop`: a frame after a delivered one is
+    dropped with ``p1``, after a dropped one with ``p2``) instead of Bernoulli at ``drop_rate``
+    (CLI: ``--set markov_drop=0.2,0.9``)."""
     max_delay: int = 0
     """Train-time frame delays: with each mask draw every kept frame also arrives up to this many
     steps late (uniform), the model sees the newest arrived frame with its age as the span
@@ -99,6 +105,10 @@ class RunConfig:
     finetune_drop_rate: float = 0.8
     finetune_train: Tuple[str, ...] = ("drop_span", "action_head")
     """What stays trainable in the freeze-trunk stage (paper Appendix C.3 variants)."""
+    init_from: Optional[str] = None
+    """Start from the policy weights of this checkpoint (e.g. another run's ``main.pt``; model
+    sizes must match). With ``steps=0`` the run is only the freeze-trunk stage, which is how the
+    Appendix C.3 finetuning variants share one main stage."""
 
     # -- online stage (ODT-style finetuning in the env, after the offline stages) ---------------
     online_steps: Optional[int] = None
@@ -186,6 +196,21 @@ class RunConfig:
         if isinstance(self.max_delay, bool) or int(self.max_delay) != self.max_delay or self.max_delay < 0:
             raise ValueError(f"max_delay must be an integer >= 0, got {self.max_delay!r}")
         check_rate(self.finetune_drop_rate, "finetune_drop_rate")
+        if self.markov_drop is not None:
+            md = self.markov_drop
+            if isinstance(md, str):  # `--set markov_drop=0.2,0.9`
+                md = [t for t in md.replace(" ", "").split(",") if t]
+            try:
+                md = tuple(float(v) for v in md)
+            except (TypeError, ValueError):
+                raise ValueError(f"markov_drop must be two rates (p1, p2), got {self.markov_drop!r}") from None
+            if len(md) != 2:
+                raise ValueError(f"markov_drop must be two rates (p1, p2), got {self.markov_drop!r}")
+            check_rate(md[0], "markov_drop p1")
+            check_rate(md[1], "markov_drop p2")
+            self.markov_drop = md
+            if self.drop_rate_start is not None:
+                raise ValueError("markov_drop and drop_rate_start cannot be combined (choose one train-time process)")
         if self.drop_rate_start is not None:
             self.drop_rate_start = float(self.drop_rate_start)  # `--set` passes text
             check_rate(self.drop_rate_start, "drop_rate_start")
@@ -333,12 +358,24 @@ _SMALL_COMMON = dict(
 )
 
 
+# Between small and the paper (issue #13): 3.0x the small preset's training compute (steps x
+# batch at the same model; 5400 x 64 against 3600 x 32), the paper's weight decay, clipping,
+# mask interval and 10% warm-up, 10 evaluation episodes. ~35 ms per step on one thread (bf16,
+# AMX CPU): ~3.2 min per DeFog run. The head was chosen by a pilot on hopper-medium (RESULTS.md).
+_BASE_COMMON = dict(
+    hidden=64, n_layer=2, n_head=1, context_len=20, dropout=0.1, lr=1e-3, weight_decay=1e-3,
+    batch_size=64, steps=4500, finetune_steps=900, warmup_steps=450, update_interval=100,
+    grad_clip=0.25, max_drop_span=64, eval_episodes=10, checkpoint_every=500, head="deterministic",
+)
+
+
 def _build_presets() -> Dict[str, RunConfig]:
     out = {}
     for (env, level), (target, rate, ft_rate) in _PAPER_TABLE.items():
         base = dict(env=env, level=level, target_return=target, drop_rate=rate, finetune_drop_rate=ft_rate)
         out[f"{env}-{level}"] = RunConfig(**base, **_PAPER_COMMON)
         out[f"{env}-{level}-small"] = RunConfig(**base, **_SMALL_COMMON)
+        out[f"{env}-{level}-base"] = RunConfig(**base, **_BASE_COMMON)
     # a tiny preset for tests / smoke runs
     out["tiny"] = RunConfig(
         env="hopper", level="medium", hidden=16, n_layer=1, n_head=1, context_len=5, batch_size=8,

@@ -38,11 +38,13 @@ def _is_atari(cfg: RunConfig) -> bool:
 
 
 def drop_schedule(cfg: RunConfig):
-    """The main-stage train-time drop rate: ``cfg.drop_rate``, or with ``cfg.drop_rate_start``
-    set, a linear schedule from it to ``drop_rate`` over the main stage's mask draws (the
-    paper's Atari 0 -> 0.8)."""
-    from ..drop import LinearDropRate
+    """The main-stage train-time drop rate: ``cfg.drop_rate``; with ``cfg.drop_rate_start`` set,
+    a linear schedule from it to ``drop_rate`` over the main stage's mask draws (the paper's
+    Atari 0 -> 0.8); with ``cfg.markov_drop`` set, that :class:`~torchrl_defog.MarkovDrop`."""
+    from ..drop import LinearDropRate, MarkovDrop
 
+    if cfg.markov_drop is not None:
+        return MarkovDrop(*cfg.markov_drop)
     if cfg.drop_rate_start is None:
         return cfg.drop_rate
     return LinearDropRate(cfg.drop_rate_start, cfg.drop_rate, max(cfg.steps // cfg.update_interval, 1))
@@ -183,6 +185,22 @@ def run_device(cfg: RunConfig, dist: Optional[DistInfo] = None):
 
 
 @locked_run
+def _init_policy_from(policy, path, model_kwargs: dict) -> None:
+    """Load the policy weights of checkpoint ``path`` (``RunConfig.init_from``)."""
+    ckpt = load_checkpoint(path)
+    if "policy_state" not in ckpt:
+        raise ValueError(f"init_from={str(path)!r} holds no policy weights (keys: {sorted(ckpt)})")
+    theirs = ckpt.get("model_kwargs") or {}
+    diff = {k: (theirs[k], v) for k, v in model_kwargs.items()
+            if k in theirs and isinstance(v, (int, float, str, bool)) and theirs[k] != v}
+    if diff:
+        raise ValueError(
+            f"init_from={str(path)!r} was trained with other model sizes: "
+            + ", ".join(f"{k} {a!r} there, {b!r} here" for k, (a, b) in sorted(diff.items()))
+        )
+    policy.load_state_dict(ckpt["policy_state"])
+
+
 def train_run(
     cfg: RunConfig,
     out_dir: Union[str, Path],
@@ -247,6 +265,8 @@ def train_run(
     loss = build_loss(cfg, policy, int(stats.act_dim)).to(device)
     torch.manual_seed(cfg.seed + 7919 * dist.rank)  # dropout stream of this rank
 
+    if cfg.init_from:
+        _init_policy_from(policy, cfg.init_from, model_kwargs)
     drop_rate = drop_schedule(cfg) if cfg.method == "defog" else 0.0
     rb = make_defog_buffer(
         data,
