@@ -224,13 +224,14 @@ def _timing(out: Path):
     return per_run
 
 
-def write_report(out: Path, budget: str, episodes: int, command: str) -> Path:
+def write_report(out: Path, budget: str, command: str) -> Path:
     from torchrl_defog.eval import aggregate_seeds, plot_drop_grid
 
     rows = load_rows(out)
     if not rows:
         raise SystemExit(f"no sweep files under {out / 'sweeps'}: run the table first")
     agg = aggregate_seeds(rows)
+    episodes = "/".join(str(n) for n in sorted({r["episodes"] for r in rows}))
     settings = [f"{e}-{lv}" for e in ENVS for lv in LEVELS]
     present = [s for s in settings if any(r["env"] == s for r in agg)]
     main_rows = [r for r in agg if r["agent"] in MAIN_AGENTS]
@@ -332,17 +333,37 @@ def main(argv=None) -> int:
         jobs = jobs_for(args)
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         t0 = time.perf_counter()
-        with ProcessPoolExecutor(max_workers=args.workers) as pool:
-            futs = {pool.submit(_job, s, seed, run, str(out), args.budget, args.episodes, rates, args.max_steps,
-                                args.td3bc_steps, args.wait, overrides, args.dataset_size): (s, seed, run) for s, seed, run in jobs}
-            for f in futs:  # in submission order; each line as soon as its job (and those before) ended
-                s, seed, run = futs[f]
-                try:
-                    print(f"[{(time.perf_counter() - t0) / 60:5.1f} min] {f.result()}", flush=True)
-                except Exception as err:  # report and go on with the other jobs
-                    print(f"{s} seed {seed} {run}: FAILED: {type(err).__name__}: {err}", flush=True)
+        def job_args(s, seed, run):
+            return (s, seed, run, str(out), args.budget, args.episodes, rates, args.max_steps, args.td3bc_steps,
+                    args.wait, overrides, args.dataset_size)
+
+        def report(line_or_err, s, seed, run):
+            if isinstance(line_or_err, Exception):  # report and go on with the other jobs
+                line_or_err = f"{s} seed {seed} {run}: FAILED: {type(line_or_err).__name__}: {line_or_err}"
+            print(f"[{(time.perf_counter() - t0) / 60:5.1f} min] {line_or_err}", flush=True)
+
+        if args.workers <= 1:  # in this process, one job after the other
+            import torch
+
+            threads = torch.get_num_threads()
+            try:
+                for j in jobs:
+                    try:
+                        report(_job(*job_args(*j)), *j)
+                    except Exception as err:
+                        report(err, *j)
+            finally:
+                torch.set_num_threads(threads)
+        else:
+            with ProcessPoolExecutor(max_workers=args.workers) as pool:
+                futs = {pool.submit(_job, *job_args(*j)): j for j in jobs}
+                for f in futs:  # in submission order, each as soon as it (and those before) ended
+                    try:
+                        report(f.result(), *futs[f])
+                    except Exception as err:
+                        report(err, *futs[f])
     command = "python benchmarks/results.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    path = write_report(out, args.budget, args.episodes, command.strip())
+    path = write_report(out, args.budget, command.strip())
     print(f"wrote {path}")
     return 0
 

@@ -49,3 +49,24 @@ def test_unknown_preset_and_field():
     with pytest.raises(ValueError, match="unknown config field"):
         parse_override(RunConfig, "stpes", "3")
     assert "tiny" in list_presets()
+
+
+def _train_compute(cfg):
+    """Training compute up to a constant: sample-steps x (per-layer width^2 + width^2 of the heads)."""
+    steps = cfg.steps + (cfg.finetune_steps if cfg.method == "defog" else 0)
+    return steps * cfg.batch_size * cfg.context_len * cfg.hidden ** 2 * (12 * cfg.n_layer + 1)
+
+
+def test_base_presets_one_configuration_for_the_nine_settings():
+    from torchrl_defog.configs import _PAPER_TABLE, PRESETS
+
+    per_setting = ("env", "level", "target_return", "drop_rate", "finetune_drop_rate")
+    shared = None
+    for (env, level), (target, rate, ft_rate) in _PAPER_TABLE.items():
+        base, small = PRESETS[f"{env}-{level}-base"], PRESETS[f"{env}-{level}-small"]
+        assert (base.target_return, base.drop_rate, base.finetune_drop_rate) == (target, rate, ft_rate)
+        assert _train_compute(base) >= 3 * _train_compute(small)
+        assert base.eval_episodes == 10 and base.head == "deterministic"
+        rest = {k: v for k, v in base.to_dict().items() if k not in per_setting}
+        assert shared is None or rest == shared, f"{env}-{level}-base differs from the others beyond the paper's table"
+        shared = rest

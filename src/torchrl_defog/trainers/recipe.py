@@ -184,15 +184,22 @@ def run_device(cfg: RunConfig, dist: Optional[DistInfo] = None):
     return device, resolve_precision(cfg.precision, device)
 
 
-@locked_run
 def _init_policy_from(policy, path, model_kwargs: dict) -> None:
     """Load the policy weights of checkpoint ``path`` (``RunConfig.init_from``)."""
     ckpt = load_checkpoint(path)
     if "policy_state" not in ckpt:
         raise ValueError(f"init_from={str(path)!r} holds no policy weights (keys: {sorted(ckpt)})")
-    theirs = ckpt.get("model_kwargs") or {}
-    diff = {k: (theirs[k], v) for k, v in model_kwargs.items()
-            if k in theirs and isinstance(v, (int, float, str, bool)) and theirs[k] != v}
+    def flat(d, prefix=""):
+        out = {}
+        for k, v in (d or {}).items():
+            if isinstance(v, dict):
+                out.update(flat(v, f"{prefix}{k}."))
+            elif not k.endswith("pdrop"):  # dropout rates may differ between the stages
+                out[prefix + k] = v
+        return out
+
+    theirs, ours = flat(ckpt.get("model_kwargs")), flat(model_kwargs)
+    diff = {k: (theirs[k], v) for k, v in ours.items() if k in theirs and theirs[k] != v}
     if diff:
         raise ValueError(
             f"init_from={str(path)!r} was trained with other model sizes: "
@@ -201,6 +208,7 @@ def _init_policy_from(policy, path, model_kwargs: dict) -> None:
     policy.load_state_dict(ckpt["policy_state"])
 
 
+@locked_run
 def train_run(
     cfg: RunConfig,
     out_dir: Union[str, Path],
