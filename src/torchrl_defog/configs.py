@@ -360,8 +360,9 @@ _SMALL_COMMON = dict(
 
 # Between small and the paper (issue #13): 3.0x the small preset's training compute (steps x
 # batch at the same model; 5400 x 64 against 3600 x 32), the paper's weight decay, clipping,
-# mask interval and 10% warm-up, 10 evaluation episodes. ~35 ms per step on one thread (bf16,
-# AMX CPU): ~3.2 min per DeFog run. The head was chosen by a pilot on hopper-medium (RESULTS.md).
+# mask interval and 10% warm-up, 10 evaluation episodes. Measured with two runs side by side on
+# 2 cores (one thread each, bf16, AMX CPU): ~40 ms per step, ~4 min per DeFog run, ~3.2 min per
+# DT run. The head (deterministic) was chosen by a pilot on hopper-medium (RESULTS.md).
 _BASE_COMMON = dict(
     hidden=64, n_layer=2, n_head=1, context_len=20, dropout=0.1, lr=1e-3, weight_decay=1e-3,
     batch_size=64, steps=4500, finetune_steps=900, warmup_steps=450, update_interval=100,
