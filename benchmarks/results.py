@@ -202,13 +202,15 @@ def claims(agg, setting):
 def _table(agg, setting, agents):
     rows = [r for r in agg if r["env"] == setting]
     rates = sorted({r["drop_rate"] for r in rows})
-    lines = ["| agent | " + " | ".join(f"{r:g}" for r in rates) + " | seeds |", "|---|" + "---|" * (len(rates) + 1)]
+    lines = ["| agent | " + " | ".join(f"{r:g}" for r in rates) + " | mean | seeds |",
+             "|---|" + "---|" * (len(rates) + 2)]
     for agent in agents:
         ar = {r["drop_rate"]: r for r in rows if r["agent"] == agent}
         if not ar:
             continue
         cells = [f"{ar[d]['normalized_mean']:.1f} ± {_sem(ar[d])}" if d in ar else "-" for d in rates]
-        lines.append(f"| {agent} | " + " | ".join(cells) + f" | {max(r['seeds'] for r in ar.values())} |")
+        mean = sum(r["normalized_mean"] for r in ar.values()) / len(ar)
+        lines.append(f"| {agent} | " + " | ".join(cells) + f" | **{mean:.1f}** | {max(r['seeds'] for r in ar.values())} |")
     return lines
 
 

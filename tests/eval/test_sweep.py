@@ -168,3 +168,17 @@ def test_sharded_vector_env_skips_inactive_and_reports_a_lost_worker():
         env.close()
     with pytest.raises(ValueError, match="workers must be >= 1"):
         ShardedVectorEnv("Hopper-v5", seeds=[0], workers=0)
+
+
+def test_plot_drop_grid_layout_and_errors(tmp_path):
+    from torchrl_defog.eval import plot_drop_grid
+
+    rows = [{"agent": a, "env": e, "drop_rate": d, "normalized_mean": 10.0 * d, "normalized_sem": float("nan")}
+            for a in ("DeFog", "DT") for e in ("a", "b") for d in (0.0, 0.5)]
+    # a panel without rows stays empty, a missing agent is skipped, NaN errors draw no band
+    png = plot_drop_grid(rows, tmp_path / "g.png", panels=["a", "b", "c", "d"], agents=["DT", "DeFog", "TD3+BC"], ncols=3)
+    assert png.stat().st_size > 1000
+    with pytest.raises(ValueError, match="no rows"):
+        plot_drop_grid([], tmp_path / "x.png")
+    with pytest.raises(ValueError, match="ncols must be >= 1"):
+        plot_drop_grid(rows, tmp_path / "x.png", ncols=0)
