@@ -23,6 +23,7 @@ the summary JSON and the figures from whatever per-run sweep files exist.
 
     python benchmarks/results.py --workers 2                       # the whole table (~3 h here)
     python benchmarks/results.py --envs walker2d --levels expert --runs markov ft_drop_span ft_action_head
+    python benchmarks/results.py --seeds 2 --agents DT "DeFog (main)"     # a subset of agents
     python benchmarks/results.py --report-only
 
 Each worker process uses one torch thread (two one-thread workers on two cores beat one
@@ -105,7 +106,7 @@ def _ensure_dataset(out: Path, setting: str, size=None) -> None:
 
 
 def _job(setting: str, seed: int, run: str, out: str, budget: str, episodes: int, rates, max_steps: int,
-         td3bc_steps: int, wait_s: float, overrides=None, dataset_size=None) -> str:
+         td3bc_steps: int, wait_s: float, overrides=None, dataset_size=None, agents=None) -> str:
     """Train one run (or resume it) and sweep the agents it yields; returns a log line."""
     import torch
 
@@ -116,7 +117,8 @@ def _job(setting: str, seed: int, run: str, out: str, budget: str, episodes: int
 
     t0 = time.perf_counter()
     out = Path(out)
-    todo = [(a, f) for a, f in AGENTS_OF[run] if not sweep_path(out, setting, seed, a).exists()]
+    todo = [(a, f) for a, f in AGENTS_OF[run]
+            if (agents is None or a in agents) and not sweep_path(out, setting, seed, a).exists()]
     if not todo:
         return f"{setting} seed {seed} {run}: already done"
     _ensure_dataset(out, setting, dataset_size)
@@ -286,9 +288,12 @@ def write_report(out: Path, budget: str, command: str) -> Path:
 def jobs_for(args):
     settings = [f"{e}-{lv}" for e in args.envs for lv in args.levels]
     jobs = []
+    runs = args.runs
+    if args.agents:  # the runs that yield the requested agents
+        runs = [r for r in AGENTS_OF if any(a in args.agents for a, _ in AGENTS_OF[r])]
     for seed in args.seeds:  # seed-major: a finished seed is a complete figure
         for s in settings:
-            for run in args.runs:
+            for run in runs:
                 if run == "schedule":
                     from torchrl_defog.configs import get_preset
 
@@ -305,6 +310,9 @@ def main(argv=None) -> int:
     p.add_argument("--levels", nargs="+", default=list(LEVELS), choices=LEVELS)
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     p.add_argument("--runs", nargs="+", default=list(MAIN_RUNS), choices=MAIN_RUNS + ABLATION_RUNS)
+    all_agents = [a for r in AGENTS_OF.values() for a, _ in r]
+    p.add_argument("--agents", nargs="+", default=None, choices=all_agents, metavar="AGENT",
+                   help=f"only these agents (instead of --runs): {', '.join(repr(a) for a in all_agents)}")
     p.add_argument("--budget", default="base", choices=("small", "base"), help="preset family")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--td3bc-steps", type=int, default=3000, help="TD3+BC critic updates")
@@ -337,7 +345,7 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         def job_args(s, seed, run):
             return (s, seed, run, str(out), args.budget, args.episodes, rates, args.max_steps, args.td3bc_steps,
-                    args.wait, overrides, args.dataset_size)
+                    args.wait, overrides, args.dataset_size, args.agents)
 
         def report(line_or_err, s, seed, run):
             if isinstance(line_or_err, Exception):  # report and go on with the other jobs

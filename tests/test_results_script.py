@@ -49,11 +49,21 @@ def test_subset_resume_and_report(results, tmp_path, capsys):
     summary = json.loads((out / "summary.json").read_text())
     assert {r["agent"] for r in summary} == {"DeFog", "DeFog (main)", "DT", "DeFog f/action-head"}
 
+    # a subset of agents: only the DT sweep of seed 1 (its run is trained, nothing else is)
+    assert results.main(["--envs", "hopper", "--levels", "medium", "--seeds", "1", "--out", str(out),
+                         "--agents", "DT"] + TINY) == 0
+    assert [p.name for p in (out / "sweeps" / "hopper-medium" / "seed1").glob("*.json")] == ["DT.json"]
+    assert sorted(p.name for p in (out / "runs" / "hopper-medium" / "seed1").iterdir()) == ["dt"]
+    capsys.readouterr()
+    report = (out / "RESULTS.md").read_text()
+    args = ["--envs", "hopper", "--levels", "medium", "--seeds", "1", "--out", str(out), "--agents", "DT"] + TINY
+    assert "## Ablations on hopper-medium" in report
+
     # the report alone is rebuilt from the files
     (out / "RESULTS.md").unlink()
     assert results.main(["--out", str(out), "--report-only"]) == 0
     assert (out / "RESULTS.md").read_text() == report.replace(
-        "python benchmarks/results.py " + " ".join(args + ["--runs", "defog", "dt", "ft_action_head"]),
+        "python benchmarks/results.py " + " ".join(args),
         f"python benchmarks/results.py --out {out} --report-only")
 
 
