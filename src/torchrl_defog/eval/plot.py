@@ -156,8 +156,9 @@ def plot_drop_grid(
         if i // ncols == nrows - 1:
             ax.set_xlabel("test frame drop rate")
     handles = [plt.Line2D([], [], color=colors[a], marker="o", ms=3) for a in agents]
-    fig.legend(handles, agents, loc="upper center", ncol=min(len(agents), 6), fontsize=9, frameon=False)
+    height = 3.2 * nrows + 0.6
+    fig.legend(handles, agents, loc="lower center", ncol=min(len(agents), 6), fontsize=9, frameon=False)
     if title:
-        fig.suptitle(title, y=0.995, fontsize=11)
-    fig.tight_layout(rect=(0, 0, 1, 1 - 0.5 / (3.2 * nrows + 0.6)))
+        fig.suptitle(title, fontsize=11)
+    fig.tight_layout(rect=(0, 0.45 / height, 1, 1))
     return _save(fig, path)
