@@ -57,6 +57,8 @@ AGENTS_OF = {
 }
 MAIN_AGENTS = ("DeFog", "DeFog (main)", "DT", "TD3+BC", "TD3+BC (masked)")
 MARKOV = (0.2, 0.9)
+LEARNED = 5.0
+"""Normalised score at drop 0 below which claim 2 (retention at 0.8) is not judged."""
 
 
 def slug(name: str) -> str:
@@ -184,6 +186,8 @@ def claims(agg, setting):
     d8, t8 = m("DeFog", 0.8), m("DT", 0.8)
     if None in (d0, t0, d8, t8):
         out.append(("2", None, "missing"))
+    elif d0 < LEARNED:  # keeping 100% of nothing is no robustness
+        out.append(("2", None, f"DeFog did not learn: {d0:.1f} at drop 0"))
     else:
         kd, kt = d8 / d0 if d0 > 0 else float("nan"), t8 / t0 if t0 > 0 else float("nan")
         ok = d0 > 0 and t0 > 0 and kd >= 0.7 and kt <= 0.4
@@ -258,7 +262,7 @@ def write_report(out: Path, budget: str, command: str) -> Path:
         "|---|---|---|---|",
     ]
     for s in present:
-        cells = [("PASS" if ok else "FAIL" if ok is not None else "–") + f" ({d})" for _, ok, d in claims(agg, s)]
+        cells = [("PASS" if ok else "FAIL" if ok is not None else "n/a") + f" ({d})" for _, ok, d in claims(agg, s)]
         lines.append(f"| {s} | " + " | ".join(cells) + " |")
     lines.append("")
     for s in present:

@@ -32,7 +32,7 @@ def test_subset_resume_and_report(results, tmp_path, capsys):
     assert ft_cfg["steps"] == 0 and ft_cfg["finetune_train"] == ["action_head"]
     assert ft_cfg["init_from"].endswith("defog/main.pt")
     report = (out / "RESULTS.md").read_text()
-    assert "| hopper-medium | – (missing) | – (missing) |" in report  # no DT yet: claims 1-2 cannot be judged
+    assert "| hopper-medium | n/a (missing) | n/a (missing) |" in report  # no DT yet: claims 1-2 cannot be judged
     assert "## Ablations on hopper-medium" in report and (out / "results_grid.png").stat().st_size > 0
     capsys.readouterr()
 
@@ -76,6 +76,10 @@ def test_claims_exact_small_case(results):
     assert ok1 and ok2 and ok3 and d2 == "DeFog 75%, DT 35%"
     agg = rows("DeFog", [70, 40, 30]) + rows("DT", [85, 40, 35]) + rows("DeFog (main)", [70, 50, 40])
     assert [ok for _, ok, _ in results.claims(agg, "s")] == [False, False, False]
+    # a flat curve at the score of doing nothing keeps "100%": claim 2 is not judged then
+    agg = rows("DeFog", [2.2, 2.2, 2.2]) + rows("DT", [13.5, 2.2, 2.2]) + rows("DeFog (main)", [2.2, 2.2, 2.2])
+    (_, ok1, _), (_, ok2, d2), _ = results.claims(agg, "s")
+    assert ok1 is False and ok2 is None and d2 == "DeFog did not learn: 2.2 at drop 0"
 
 
 def test_bad_set_is_refused(results, capsys):
