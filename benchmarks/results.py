@@ -145,11 +145,7 @@ def _job(setting: str, seed: int, run: str, out: str, budget: str, episodes: int
         sweep = evaluate_drop_rates(agent.inference, cfg.env, drop_rates=rates, episodes=episodes,
                                     seed=1000 + seed, target_return=cfg.target_return,
                                     max_steps=max_steps, agent=agent_name, progress=False)
-        path = sweep_path(out, setting, seed, agent_name)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".json.tmp")
-        sweep.to_json(tmp)
-        os.replace(tmp, path)
+        sweep.to_json(sweep_path(out, setting, seed, agent_name))  # atomic
     total = time.perf_counter() - t0
     timing = {"train_s": round(trained, 1), "total_s": round(total, 1)}
     (rd / "timing.json").write_text(json.dumps(timing))

@@ -92,10 +92,11 @@ class DropRateSweep:
 
     # -- output ---------------------------------------------------------------------------
     def to_json(self, path: Union[str, Path]) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps({**asdict(self), "summary": self.summary()}, indent=2))
-        return path
+        """Write the sweep atomically (temp file, fsync, rename): a killed writer leaves either
+        the previous file or none, never half a sweep."""
+        from ..trainers.checkpoint import atomic_write_text
+
+        return atomic_write_text(path, json.dumps({**asdict(self), "summary": self.summary()}, indent=2))
 
     def to_csv(self, path: Union[str, Path]) -> Path:
         path = Path(path)
