@@ -119,8 +119,9 @@ def machine() -> dict:
     return {"cpu": model or platform.processor(), "torch": torch.__version__, "python": platform.python_version()}
 
 
-def compare(ref: dict, new: dict) -> list:
-    """Differences between two fingerprints, one line each (empty: bit for bit equal)."""
+def compare(ref: dict, new: dict, added: list = None) -> list:
+    """Differences between two fingerprints, one line each (empty: bit for bit equal). Files only
+    in the new runs are not differences: they go to ``added``."""
     diffs = []
     for run in sorted(set(ref) | set(new)):
         a, b = ref.get(run), new.get(run)
@@ -128,6 +129,9 @@ def compare(ref: dict, new: dict) -> list:
             diffs.append(f"{run}: only in {'recorded' if b is None else 'new'} runs")
             continue
         for f in sorted(set(a) | set(b)):
+            if f not in a and added is not None:
+                added.append(f"{run}/{f}")
+                continue
             if f not in a or f not in b:
                 diffs.append(f"{run}/{f}: only in {'recorded' if f not in b else 'new'} files")
                 continue
@@ -156,9 +160,12 @@ def main(argv=None) -> int:
     ref = json.loads(Path(args.check).read_text())
     if ref["machine"] != machine():
         print(f"note: recorded on {ref['machine']}, checking on {machine()}: other kernels may round differently")
-    diffs = compare(ref["runs"], runs)
+    added: list = []
+    diffs = compare(ref["runs"], runs, added)
     for d in diffs[:50]:
         print("DIFF", d)
+    if added:
+        print(f"new files (not in the record, not compared): {', '.join(added)}")
     n = sum(len(t) for r in runs.values() for t in r.values())
     print(f"{len(diffs)} differences in {len(runs)} runs ({n} entries)")
     return 1 if diffs else 0

@@ -60,7 +60,7 @@ def _train_compute(cfg):
 def test_base_presets_one_configuration_for_the_nine_settings():
     from torchrl_defog.configs import _PAPER_TABLE, PRESETS
 
-    per_setting = ("env", "level", "target_return", "drop_rate", "finetune_drop_rate")
+    per_setting = ("env", "level", "target_return", "drop_rate", "finetune_drop_rate", "preset")
     shared = None
     for (env, level), (target, rate, ft_rate) in _PAPER_TABLE.items():
         base, small = PRESETS[f"{env}-{level}-base"], PRESETS[f"{env}-{level}-small"]

@@ -34,7 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from .configs import get_preset
+    from .configs import METHODS, get_preset
     from .datasets import collect_dataset, dataset_id_for
     from .eval.eval_cmd import evaluate_checkpoints, format_matrix, parse_rates
     from .trainers.recipe import train_run
@@ -78,7 +78,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"[2/3] reusing trained {method}: {final}")
         else:
             resume = (run_dir / "checkpoint.pt").exists()
-            print(f"[2/3] training {method} ({cfg.steps} + {cfg.finetune_steps if method == 'defog' else 0} steps)"
+            stages = METHODS.get(method).stages(cfg)
+            print(f"[2/3] training {method} ({' + '.join(f'{s.steps(cfg)} {s.name}' for s in stages)} steps)"
                   + (" (resuming)" if resume else ""))
             res = train_run(cfg, run_dir, resume=resume, progress=progress)
             if res.get("interrupted"):

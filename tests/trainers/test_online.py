@@ -133,8 +133,13 @@ def test_online_bad_inputs(tiny_dataset_root, tmp_path):
             RunConfig(online_steps=bad)
     with pytest.raises(ValueError, match="online_target_return .* must be positive"):
         RunConfig(online_steps=10, online_target_return=-100.0)
-    with pytest.raises(ValueError, match="online stage needs method defog or dt"):
+    with pytest.raises(ValueError, match=r"online stage \(online_steps\) needs a method that supports one \(defog, dt\), got method 'td3bc'"):
         RunConfig(online_steps=10, method="td3bc")
+    # online + Atari: refused at config time, before any data is loaded
+    with pytest.raises(ValueError, match="online stage .* not supported for atari envs"):
+        get_preset("breakout-expert-small", online_steps=10)
+    with pytest.raises(ValueError, match="online stage .* not supported for atari envs .*'breakout'"):
+        RunConfig(online_steps=10, online_env="breakout")
     # an env whose spaces differ from the dataset's: stops before any training step
     with pytest.raises(ValueError, match=r"observation shape \(17,\).*\(11,\)"):
         train_run(_cfg(tiny_dataset_root, online_env="halfcheetah"), tmp_path / "cheetah", progress=False)

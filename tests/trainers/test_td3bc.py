@@ -230,16 +230,25 @@ def test_cli_train_and_eval(tiny_dataset_root, tmp_path):
     assert rc == 0 and (tmp_path / "eval" / "td3bc.csv").exists()
 
 
-def test_bad_config_and_ddp(tiny_dataset_root, tmp_path):
+def test_bad_config_and_ddp(tiny_dataset_root, tmp_path, monkeypatch):
+    from torchrl_defog.trainers import recipe
+
     with pytest.raises(ValueError, match="td3bc_tau"):
         _cfg(tiny_dataset_root, td3bc_tau=1.5)
     with pytest.raises(ValueError, match="td3bc_policy_freq"):
         _cfg(tiny_dataset_root, td3bc_policy_freq=0)
-    with pytest.raises(NotImplementedError, match="one process"):
-        td3bc_mod.train_td3bc(_cfg(tiny_dataset_root), tmp_path, data=None, stats=None, info=None,
-                              dist=DistInfo(rank=0, world_size=2))
+    with monkeypatch.context() as m:
+        m.setattr(recipe, "init_distributed", lambda: DistInfo(rank=0, world_size=2))
+        with pytest.raises(NotImplementedError, match="'td3bc_masked' trains on one process"):
+            train_run(_cfg(tiny_dataset_root), tmp_path / "ddp", progress=False)
     frames = TensorDict({"observation": torch.zeros(4, 4, 84, 84), "action": torch.zeros(4, 1, dtype=torch.int64)}, [4])
     with pytest.raises(ValueError, match="continuous actions.*int64"):
-        td3bc_mod.train_td3bc(_cfg(tiny_dataset_root), tmp_path, data=frames, stats=None, info=None)
+        td3bc_mod.check_transition_data("td3bc", frames)
+    # Atari envs have discrete actions: refused at config time
+    with pytest.raises(ValueError, match="'td3bc' needs continuous actions; atari env 'breakout'"):
+        get_preset("breakout-expert-small", method="td3bc")
+    # the old entry point says where it went
+    with pytest.raises(AttributeError, match="train_td3bc moved: .*train_run"):
+        td3bc_mod.train_td3bc
     # DeFog's defaults are untouched by the TD3+BC fields
     assert RunConfig().method == "defog" and get_preset("hopper-medium-small").lr == 1e-3

@@ -348,11 +348,12 @@ class DeFogController(_Streaming):
         loaded with :func:`~torchrl_defog.trainers.checkpoint.load_checkpoint` (weights only).
         ``env`` / ``obs_dim``, if given, must match the checkpoint's (else ``ValueError`` naming
         both: a checkpoint trained for another env)."""
+        from ..configs import METHODS
         from ..trainers.recipe import load_agent
 
         agent = load_agent(path)
         cfg = agent.cfg
-        if cfg.method.startswith("td3bc"):
+        if not METHODS.get(cfg.method).keeps_context:
             raise ValueError(f"{path}: method {cfg.method!r} keeps no context; DeFogController runs "
                              "DeFog / DT checkpoints.")
         if env is not None and str(env).lower() != str(cfg.env).lower():

@@ -70,7 +70,7 @@ def run(args) -> int:
     import gymnasium as gym
     import numpy as np
 
-    from ..datasets.registry import env_entry
+    from ..families import family_for
     from .link import make_injector
     from .remote import OperatorLost, RobotLink, env_dt, run_robot_episode
 
@@ -90,7 +90,7 @@ def run(args) -> int:
         from ..trainers.checkpoint import load_checkpoint
 
         env_name = load_checkpoint(Path(path))["config"]["env"]
-        env_id = env_entry(env_name).env_id
+        env_id = family_for(env_name).env_entry(env_name).env_id
         env = gym.make(env_id)
         dt = env_dt(env)
         deadline = dt if args.deadline_ms is None else args.deadline_ms / 1000.0

@@ -11,7 +11,9 @@ HELP = "evaluate checkpoints across test drop rates (CSV/JSON table and a PNG pl
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("checkpoints", nargs="+", metavar="[NAME=]CHECKPOINT",
                    help="checkpoint files (final.pt / main.pt); NAME= labels the curve")
-    p.add_argument("--drop-rates", default="0,0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9")
+    p.add_argument("--drop-rates", default=None,
+                   help="comma-separated test drop rates (default: each checkpoint's eval_drop_rates, "
+                        "0,0.1,...,0.9 unless its run set others)")
     p.add_argument("--markov", default=None, metavar="P_DD",
                    help="use Markov drops with this p_drop_to_drop (stationary rate = each drop rate)")
     p.add_argument("--env", default=None, help="evaluate on this env (default: the checkpoint's)")
@@ -54,27 +56,17 @@ def markov_with_rate(rate: float, p_dd: float):
 
 
 def check_agent_env(agent, env: str) -> None:
-    """A checkpoint can only act in an env with its observation / action sizes."""
-    import gymnasium as gym
-    import torch
+    """A checkpoint can only act in an env of its family with its observation / action sizes."""
+    from ..families import family_for
 
-    from ..datasets.registry import env_entry
-
-    from ..envs.atari import is_atari
-
-    spec = env_entry(env)
-    if is_atari(env) or is_atari(agent.cfg.env):
-        if is_atari(env) != is_atari(agent.cfg.env):
-            raise ValueError(
-                f"checkpoint {str(agent.path)!r} was trained on {agent.cfg.env!r} and cannot act in {spec.env_id!r}"
-            )
-        import ale_py
-
-        gym.register_envs(ale_py)
-    probe = gym.make(spec.env_id)
-    obs_dim = int(torch.tensor(probe.observation_space.shape).prod()) if not is_atari(env) else int(agent.stats.obs_dim)
-    act_dim = probe.action_space.n if is_atari(env) else probe.action_space.shape[0]
-    probe.close()
+    family, trained = family_for(env), family_for(agent.cfg.env)
+    spec = family.env_entry(env)
+    if family is not trained:
+        raise ValueError(
+            f"checkpoint {str(agent.path)!r} was trained on {agent.cfg.env!r} ({trained.name}) and cannot act in "
+            f"{spec.env_id!r} ({family.name})"
+        )
+    obs_dim, act_dim = family.probe_dims(env, agent.stats)
     if (obs_dim, act_dim) != (int(agent.stats.obs_dim), int(agent.stats.act_dim)):
         raise ValueError(
             f"checkpoint {str(agent.path)!r} was trained on {agent.cfg.env!r} (observation size "
@@ -100,7 +92,8 @@ def evaluate_checkpoints(specs, *, drop_rates, episodes, max_steps, seed, target
             agent.policy.to(resolve_device(str(device)))
         agent_env = env or agent.cfg.env
         check_agent_env(agent, agent_env)
-        conds = drop_rates if markov is None else [markov_with_rate(r, markov) for r in drop_rates]
+        rates = list(agent.cfg.eval_drop_rates) if drop_rates is None else drop_rates
+        conds = rates if markov is None else [markov_with_rate(r, markov) for r in rates]
         sweep = evaluate_drop_rates(
             agent.inference, agent_env, drop_rates=conds, episodes=episodes, seed=seed,
             target_return=target_return or agent.cfg.target_return, max_steps=max_steps,
@@ -117,7 +110,7 @@ def evaluate_checkpoints(specs, *, drop_rates, episodes, max_steps, seed, target
 
 def run(args: argparse.Namespace) -> int:
     try:
-        rates = parse_rates(args.drop_rates)
+        rates = None if args.drop_rates is None else parse_rates(args.drop_rates)
         sweeps, png = evaluate_checkpoints(
             args.checkpoints, drop_rates=rates, episodes=args.episodes, max_steps=args.max_steps,
             seed=args.seed, target_return=args.target_return, out=args.out,

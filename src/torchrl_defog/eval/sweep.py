@@ -229,17 +229,16 @@ def evaluate_drop_rates(
         >>> [row["episodes"] for row in sweep.summary()]
         [2, 2]
     """
-    from ..datasets.registry import env_entry
+    from ..families import family_for
 
     if int(episodes) < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes!r}")
     if not target_return > 0:
         raise ValueError(f"target_return must be positive, got {target_return!r}")
-    spec = env_entry(env)
-    if env_factory is None and spec.env_id.startswith("ALE/"):
-        from ..trainers.atari_recipe import env_factory as atari_env_factory
-
-        env_factory = atari_env_factory(spec.name)
+    family = family_for(env)
+    spec = family.env_entry(env)
+    if env_factory is None:
+        env_factory = family.env_factory(env)
     processes = [p if isinstance(p, DropProcess) else as_drop_process(p) for p in drop_rates]
     jobs = [(ci, e) for ci in range(len(processes)) for e in range(int(episodes))]
     sweep = DropRateSweep(

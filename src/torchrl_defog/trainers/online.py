@@ -49,10 +49,10 @@ TRUE_OBSERVATION_KEY = "true_observation"
 
 
 def _env_id(env: str) -> str:
-    from ..datasets.registry import env_entry
+    from .._registry import family_for
 
     try:
-        return env_entry(env).env_id
+        return family_for(env).env_entry(env).env_id
     except ValueError:
         return env  # a gymnasium id
 
@@ -312,9 +312,11 @@ class OnlineStageHook:
 def online_drop_rate(cfg) -> float:
     """The online stage's drop rate (collecting env and buffer mask): ``cfg.online_drop_rate``,
     else the main-stage ``drop_rate`` for DeFog and 0 for a vanilla DT (ODT)."""
+    from ..configs import METHODS
+
     if cfg.online_drop_rate is not None:
         return float(cfg.online_drop_rate)
-    return float(cfg.drop_rate) if cfg.method == "defog" else 0.0
+    return float(METHODS.get(cfg.method).default_online_drop_rate(cfg))
 
 
 class OnlineSetup:
@@ -366,12 +368,14 @@ def prepare_online_stage(cfg, data, stats, info, policy, loss, *, dist=None, dev
     Raises ``ValueError`` for an online env whose spaces are not the dataset's, a non-positive
     exploration target, an Atari or DDP run (not supported online).
     """
+    from .._registry import family_for
     from ..data.trajectory_buffer import TrajectoryReplayBuffer, top_trajectories
-    from ..envs.atari import is_atari
 
     env_name = cfg.online_env or cfg.env
-    if is_atari(env_name) or is_atari(cfg.env):
-        raise ValueError("the online stage supports MuJoCo envs only (Atari: not implemented)")
+    for name in (cfg.env, env_name):
+        family = family_for(name)
+        if not family.supports_online:
+            raise ValueError(f"the online stage is not supported for {family.name} envs (env {name!r})")
     if dist is not None and dist.enabled:
         raise ValueError("the online stage runs in one process (no DDP): drop torchrun or the online stage")
     target = online_target_return(data, cfg.online_target_scale, cfg.online_target_return)

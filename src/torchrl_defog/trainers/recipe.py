@@ -1,15 +1,17 @@
 """From a :class:`~torchrl_defog.configs.RunConfig` to a trained agent and back.
 
-``train_run`` is Algorithm 1 as a straight line: dataset (Minari -> TED TensorDict) ->
-``make_defog_buffer`` -> actor -> TorchRL loss -> :class:`OfflineTrainer` with the stage hooks
-(main stage, then freeze-trunk) -> checkpoints. ``load_agent`` rebuilds the inference policy
-from a checkpoint for :func:`~torchrl_defog.eval.evaluate_drop_rates`.
+``train_run`` is generic wiring: the run's method (:mod:`~torchrl_defog.trainers.algorithms`,
+chosen by ``cfg.method``) and env family (:mod:`~torchrl_defog.families`, by ``cfg.env``) build
+the dataset, policy, loss, buffer and optimiser; the method's stages register their hooks on an
+:class:`OfflineTrainer`; each stage's end leaves its snapshot. ``load_agent`` rebuilds the
+inference policy from a checkpoint for :func:`~torchrl_defog.eval.evaluate_drop_rates`.
 
 Files in ``out_dir``:
 
 - ``config.json``: the run's config;
 - ``checkpoint.pt``: the latest resumable state (atomic writes, also on Ctrl-C);
 - ``main.pt``: the model at the end of the main stage ("DeFog without finetuning");
+- ``offline.pt``: the model at the end of the last offline stage (before an online stage);
 - ``final.pt``: the model at the end of training;
 - ``logs/``: TorchRL CSV (or TensorBoard / W&B) logs.
 """
@@ -21,102 +23,40 @@ from typing import Optional, Union
 
 import torch
 
-from ..configs import RunConfig
+from .._registry import family_for
+from ..configs import METHODS, RunConfig
 from ..lock import locked_run
+from .algorithms.base import Run, drop_schedule
 from .checkpoint import load_checkpoint, save_checkpoint
-from .distributed import DistInfo, init_distributed
-from .hooks import CheckpointHook, EvalHook, FreezeTrunkHook, LogHook
-from .trainer import OfflineTrainer, make_optimizer, warmup_schedule
+from .distributed import DistInfo, cleanup_distributed, init_distributed
+from .hooks import CheckpointHook, EvalHook, LogHook
+from .trainer import OfflineTrainer
 
-__all__ = ["train_run", "load_agent", "build_policy", "build_loss", "Agent"]
-
-
-def _is_atari(cfg: RunConfig) -> bool:
-    from ..envs.atari import is_atari
-
-    return is_atari(cfg.env)
-
-
-def drop_schedule(cfg: RunConfig):
-    """The main-stage train-time drop rate: ``cfg.drop_rate``; with ``cfg.drop_rate_start`` set,
-    a linear schedule from it to ``drop_rate`` over the main stage's mask draws (the paper's
-    Atari 0 -> 0.8); with ``cfg.markov_drop`` set, that :class:`~torchrl_defog.MarkovDrop`."""
-    from ..drop import LinearDropRate, MarkovDrop
-
-    if cfg.markov_drop is not None:
-        return MarkovDrop(*cfg.markov_drop)
-    if cfg.drop_rate_start is None:
-        return cfg.drop_rate
-    return LinearDropRate(cfg.drop_rate_start, cfg.drop_rate, max(cfg.steps // cfg.update_interval, 1))
+__all__ = ["train_run", "load_agent", "build_policy", "build_loss", "Agent", "drop_schedule", "run_device",
+           "run_trainer"]
 
 
 def trunk_kwargs(cfg: RunConfig) -> dict:
-    """The GPT-2 config and drop-span / timestep / return-to-go keywords of ``cfg``'s model."""
-    return dict(
-        config=dict(
-            n_embd=cfg.hidden, n_layer=cfg.n_layer, n_head=cfg.n_head, n_inner=4 * cfg.hidden,
-            activation="relu", n_positions=max(1024, 3 * cfg.context_len),
-            resid_pdrop=cfg.dropout, attn_pdrop=cfg.dropout,
-        ),
-        max_drop_span=cfg.max_drop_span,
-        max_timestep=cfg.max_timestep if cfg.timestep_embedding else None,
-        rtg_scale=cfg.rtg_scale,
-    )
+    """Moved to :func:`torchrl_defog.families.trunk_kwargs` (kept here for old imports)."""
+    from ..families import trunk_kwargs as _trunk_kwargs
 
-
-def _model_kwargs(cfg: RunConfig, stats) -> dict:
-    if _is_atari(cfg):
-        from . import atari_recipe
-
-        return atari_recipe.model_kwargs(cfg, stats)
-    return dict(state_dim=int(stats.obs_dim), action_dim=int(stats.act_dim), **trunk_kwargs(cfg))
+    return _trunk_kwargs(cfg)
 
 
 def build_policy(cfg: RunConfig, stats, model_kwargs: Optional[dict] = None):
-    """The actor network and its ``ProbabilisticActor`` policy for ``cfg``.
-
-    ``method="dt"`` reads no drop span (a vanilla Decision Transformer input); the TD3+BC
-    methods get their MLP ``Actor`` (see :mod:`~torchrl_defog.trainers.td3bc`)."""
-    if cfg.method.startswith("td3bc"):
-        from .td3bc import build_td3bc_actor
-
-        actor = build_td3bc_actor(cfg, stats, model_kwargs)
-        return actor.module, actor
-    if _is_atari(cfg):
-        from . import atari_recipe
-
-        return atari_recipe.build_policy(cfg, stats, model_kwargs)
-    from ..modules import DeFogActor, OnlineDeFogActor, make_defog_policy
-
-    kw = dict(model_kwargs or _model_kwargs(cfg, stats))
-    state_dim, action_dim, config = kw.pop("state_dim"), kw.pop("action_dim"), kw.pop("config")
-    cls = OnlineDeFogActor if cfg.head == "gaussian" else DeFogActor
-    net = cls(
-        state_dim, action_dim, config,
-        obs_loc=torch.as_tensor(stats.obs_mean, dtype=torch.float32),
-        obs_scale=torch.as_tensor(stats.obs_std, dtype=torch.float32),
-        **kw,
-    )
-    policy = make_defog_policy(
-        net,
-        drop_span_key="drop_span" if cfg.method == "defog" else None,
-        timestep_key="timestep",
-    )
-    return net, policy
+    """The actor network and its policy for ``cfg``: what the run's method builds with its env
+    family (``method="dt"`` reads no drop span; the TD3+BC methods get their MLP ``Actor``)."""
+    method, family = METHODS.get(cfg.method), family_for(cfg.env)
+    kw = model_kwargs if model_kwargs is not None else method.model_kwargs(cfg, family, stats)
+    return method.build_policy(cfg, family, stats, kw)
 
 
 def build_loss(cfg: RunConfig, policy, action_dim: int):
-    """TorchRL's ``OnlineDTLoss`` (Gaussian head, the paper) or ``DTLoss`` (deterministic)."""
-    from torchrl.objectives import DTLoss, OnlineDTLoss
+    """The loss of a sequence policy of ``cfg``'s env family (``OnlineDTLoss`` for the Gaussian
+    head, ``DTLoss`` for the deterministic one, cross-entropy for Atari)."""
+    from types import SimpleNamespace
 
-    if _is_atari(cfg):
-        from . import atari_recipe
-
-        return atari_recipe.build_loss(cfg, policy)
-    if cfg.head == "gaussian":
-        # TorchRL's sota odt.py values: alpha 0.1, target entropy -action_dim
-        return OnlineDTLoss(policy, alpha_init=0.1, target_entropy=-float(action_dim))
-    return DTLoss(policy, loss_function="l2")
+    return family_for(cfg.env).sequence_loss(cfg, policy, SimpleNamespace(act_dim=int(action_dim)))
 
 
 @dataclass
@@ -133,28 +73,7 @@ class Agent:
 
 
 def _inference_policy(cfg: RunConfig, policy):
-    if cfg.method.startswith("td3bc"):
-        return policy  # a plain Actor on the held observation: no context to keep
-    from ..modules import DeFogInferenceWrapper
-
-    return DeFogInferenceWrapper(policy, context_len=cfg.context_len)
-
-
-def _load_data(cfg: RunConfig):
-    from ..data import DatasetStats, load_dataset
-    from ..data.minari import dataset_info
-
-    if _is_atari(cfg):
-        from . import atari_recipe
-
-        return atari_recipe.load_data(cfg)
-    from ..datasets.registry import ENVS
-
-    # env given: the dataset's spaces must fit the env, checked before any episode is read
-    data = load_dataset(cfg.dataset_id, root=cfg.dataset_root, env=cfg.env if cfg.env.lower() in ENVS else None)
-    info = dataset_info(cfg.dataset_id, root=cfg.dataset_root)
-    stats = DatasetStats.from_dataset(data, info=info)  # action bounds from the action space
-    return data, stats, info
+    return METHODS.get(cfg.method).inference_policy(cfg, policy)
 
 
 def _make_logger(cfg: RunConfig, out_dir: Path, dist: DistInfo):
@@ -171,17 +90,18 @@ def _make_logger(cfg: RunConfig, out_dir: Path, dist: DistInfo):
 
 def run_device(cfg: RunConfig, dist: Optional[DistInfo] = None):
     """``(device, precision)`` of a run: ``cfg.device`` / ``cfg.precision`` resolved (see
-    :mod:`torchrl_defog.devices`); under ``torchrun`` on CUDA each rank takes its local GPU."""
+    :mod:`torchrl_defog.devices`; the method may say what ``auto`` means for it); under
+    ``torchrun`` on CUDA each rank takes its local GPU."""
     import os
 
-    from ..devices import resolve_device, resolve_precision
+    from ..devices import resolve_device
 
     device = resolve_device(cfg.device)
     if dist is not None and dist.enabled and device.type == "cuda" and device.index is None:
         device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", dist.rank)))
     if device.type == "cuda":
         torch.cuda.set_device(device)
-    return device, resolve_precision(cfg.precision, device)
+    return device, METHODS.get(cfg.method).resolve_precision(cfg, device)
 
 
 def _init_policy_from(policy, path, model_kwargs: dict) -> None:
@@ -208,31 +128,9 @@ def _init_policy_from(policy, path, model_kwargs: dict) -> None:
     policy.load_state_dict(ckpt["policy_state"])
 
 
-@locked_run
-def train_run(
-    cfg: RunConfig,
-    out_dir: Union[str, Path],
-    *,
-    resume: bool = False,
-    progress: bool = True,
-) -> dict:
-    """Train one agent (both DeFog stages when ``cfg.method == "defog"``).
-
-    Launched by ``torchrun`` with several processes, this trains data-parallel (DDP): each rank
-    its own batches and drop-mask stream (``seed + rank``), gradients averaged, rank 0 writing.
-
-    Returns a dict with the output paths (``final``, ``main``, ``checkpoint``, ``config``) and the
-    trainer's last logs.
-    """
-    from ..data import make_defog_buffer
-
-    cfg.validate()
-    out_dir = Path(out_dir)
-    dist = init_distributed()
+def _prepare_out_dir(out_dir: Path, dist: DistInfo, resume: bool) -> bool:
     if dist.is_main:
         out_dir.mkdir(parents=True, exist_ok=True)
-    if cfg.num_threads:
-        torch.set_num_threads(cfg.num_threads)
     ckpt_path = out_dir / "checkpoint.pt"
     if not resume and dist.is_main and ckpt_path.exists():
         raise FileExistsError(
@@ -245,139 +143,147 @@ def train_run(
         # the run was stopped before its first checkpoint: start it again from step 0
         print(f"note: {out_dir} has no checkpoint yet: --resume starts the run from step 0")
         resume = False
+    return resume
 
-    data, stats, info = _load_data(cfg)
-    if info.env_id is not None:
-        from ..datasets import env_entry
 
-        try:
-            expected = env_entry(cfg.env).env_id
-        except ValueError:
-            expected = None
-        if expected is not None and info.env_id != expected:
-            raise ValueError(
-                f"dataset {cfg.dataset_id!r} was recorded on {info.env_id!r} but the config's env "
-                f"{cfg.env!r} is {expected!r}"
-            )
+def _payload(run: Run, trainer: OfflineTrainer, stage_note: str = "") -> dict:
+    cfg, info = run.cfg, run.info
+    return {
+        "config": cfg.to_dict(),
+        "model_kwargs": run.model_kwargs,
+        "stats": run.stats.to_dict(),
+        "dataset": {"id": cfg.dataset_id, "env_id": getattr(info, "env_id", None), "level": getattr(info, "level", None)},
+        "policy_state": run.policy.state_dict(),
+        "step": trainer.step,
+        "stage": stage_note or trainer.stage,
+    }
 
-    if cfg.method.startswith("td3bc"):
-        from .td3bc import train_td3bc
 
-        return train_td3bc(cfg, out_dir, data=data, stats=stats, info=info, dist=dist, resume=resume, progress=progress)
+def _snapshots(stages) -> list:
+    """The files each stage leaves at its end: its own snapshot, and ``offline.pt`` for the last
+    offline stage."""
+    last_offline = max((i for i, s in enumerate(stages) if s.offline), default=None)
+    return [([s.snapshot] if s.snapshot else []) + (["offline.pt"] if i == last_offline else [])
+            for i, s in enumerate(stages)]
 
+
+def train_run(
+    cfg: RunConfig,
+    out_dir: Union[str, Path],
+    *,
+    resume: bool = False,
+    progress: bool = True,
+) -> dict:
+    """Train one agent: every stage of ``cfg.method`` (DeFog: main, freeze-trunk, then online
+    when ``cfg.online_steps`` is set).
+
+    A field the method does not read, set away from the preset's value, is refused first
+    (:meth:`~torchrl_defog.trainers.algorithms.Method.check_fields`). Launched by ``torchrun``
+    with several processes, a method that supports it trains data-parallel (DDP): each rank its
+    own batches and drop-mask stream (``seed + rank``), gradients averaged, rank 0 writing.
+
+    Returns a dict with the output paths (``final``, ``main``, ``offline``, ``checkpoint``,
+    ``config``), the trainer's last logs and the stages' summaries (``online``).
+    """
+    METHODS.get(cfg.method).check_fields(cfg)  # before anything is written
+    return _train_run(cfg, out_dir, resume=resume, progress=progress)
+
+
+@locked_run
+def _train_run(cfg: RunConfig, out_dir: Union[str, Path], *, resume: bool, progress: bool) -> dict:
+    method, family = METHODS.get(cfg.method), family_for(cfg.env)
+    out_dir = Path(out_dir)
+    dist = init_distributed()
+    if dist.enabled and not method.supports_ddp:
+        raise NotImplementedError(f"method {cfg.method!r} trains on one process; launch it without torchrun")
+    resume = _prepare_out_dir(out_dir, dist, resume)
+    if cfg.num_threads:
+        torch.set_num_threads(cfg.num_threads)
+    ckpt_path = out_dir / "checkpoint.pt"
+
+    data, stats, info = family.load_data(cfg)
+    family.check_dataset(cfg, info)
     device, precision = run_device(cfg, dist)
+    run = Run(cfg=cfg, method=method, family=family, data=data, stats=stats, info=info, device=device,
+              dist=dist, out_dir=out_dir)
     torch.manual_seed(cfg.seed)  # model init: identical on every rank
-    model_kwargs = _model_kwargs(cfg, stats)
-    net, policy = build_policy(cfg, stats, model_kwargs)
-    policy.to(device)
-    loss = build_loss(cfg, policy, int(stats.act_dim)).to(device)
-    torch.manual_seed(cfg.seed + 7919 * dist.rank)  # dropout stream of this rank
-
+    run.model_kwargs = method.model_kwargs(cfg, family, stats)
+    run.net, run.policy = method.build_policy(cfg, family, stats, run.model_kwargs)
+    run.policy.to(device)
     if cfg.init_from:
-        _init_policy_from(policy, cfg.init_from, model_kwargs)
-    drop_rate = drop_schedule(cfg) if cfg.method == "defog" else 0.0
-    rb = make_defog_buffer(
-        data,
-        context_len=cfg.context_len,
-        batch_size=cfg.batch_size,
-        drop_rate=drop_rate,
-        update_interval=cfg.update_interval,
-        length_weighted=cfg.length_weighted,
-        seed=cfg.seed * 1_000_003 + dist.rank,
-        device=device,
-        max_delay=cfg.max_delay if cfg.method == "defog" else 0,
-    )
-    sampler = rb.sampler
-
-    def new_optimizer(params=None):
-        return make_optimizer(loss, lr=cfg.lr, weight_decay=cfg.weight_decay, params=params)
-
-    optimizer = new_optimizer()
-    finetune = cfg.method == "defog" and cfg.finetune_steps > 0
-    total = cfg.steps + (cfg.finetune_steps if finetune else 0)
-    online = cfg.online_steps is not None
-    if online:
-        from .online import prepare_online_stage
-
-        online_setup = prepare_online_stage(cfg, data, stats, info, policy, loss, dist=dist, device=device)
-        offline_total, total = total, total + cfg.online_steps
+        _init_policy_from(run.policy, cfg.init_from, run.model_kwargs)
+    method.build(run)
+    stages = method.stages(cfg)
+    for stage in stages:
+        stage.prepare(run)
+    ends = []
+    for stage in stages:
+        ends.append((ends[-1] if ends else 0) + stage.steps(cfg))
     trainer = OfflineTrainer(
-        loss, rb, optimizer, total_steps=total, scheduler=warmup_schedule(optimizer, cfg.warmup_steps),
-        grad_clip=cfg.grad_clip, progress=progress and dist.is_main, distributed=dist.enabled,
-        device=device, precision=precision, compile=cfg.compile, check_every=cfg.log_every or None,
+        run.loss, run.buffer, run.optimizer, total_steps=ends[-1], scheduler=run.scheduler,
+        progress=progress and dist.is_main, distributed=dist.enabled, device=device, precision=precision,
+        compile=cfg.compile, **run.trainer_kwargs,
     )
-    logger = _make_logger(cfg, out_dir, dist)
+    run.logger = _make_logger(cfg, out_dir, dist)
 
     def payload(stage_note: str = ""):
-        return {
-            "config": cfg.to_dict(),
-            "model_kwargs": model_kwargs,
-            "stats": stats.to_dict(),
-            "dataset": {"id": cfg.dataset_id, "env_id": info.env_id, "level": info.level},
-            "policy_state": policy.state_dict(),
-            "step": trainer.step,
-            "stage": stage_note or trainer.stage,
-        }
+        return _payload(run, trainer, stage_note)
 
-    if finetune:
-        # "DeFog without finetuning": snapshot the model right before the switch.
-        def snapshot_main(tr):
-            if tr.step == cfg.steps and tr.stage == "main" and dist.is_main:
-                save_checkpoint(out_dir / "main.pt", payload("main"))
-
-        trainer.register_op("pre_step", snapshot_main)
-        trainer.register_hook(
-            FreezeTrunkHook(
-                policy, sampler, at_step=cfg.steps, drop_rate=cfg.finetune_drop_rate,
-                update_interval=max(cfg.update_interval // 5, 1),
-                make_optimizer=lambda params: new_optimizer(params),
-                train=cfg.finetune_train,
-                extra_params=[p for n, p in loss.named_parameters() if n.endswith("log_alpha") and p.requires_grad],
-            )
-        )
-    if online:
-        # the model at the end of the offline stages: the "offline DeFog / DT" baseline of this run
-        def snapshot_offline(tr):
-            if tr.step == offline_total and tr.stage != "online" and dist.is_main:
-                save_checkpoint(out_dir / "offline.pt", payload("offline"))
-                if not finetune:
-                    save_checkpoint(out_dir / "main.pt", payload("main"))
-
-        trainer.register_op("pre_step", snapshot_offline)
-        trainer.register_hook(online_setup.hook(at_step=offline_total, logger=logger))
-    trainer.register_hook(LogHook(logger, cfg.log_every))
+    for op in run.batch_ops:
+        trainer.register_op("batch_process", op)
+    for hook in run.hooks:
+        trainer.register_hook(hook)
+    snapshots = _snapshots(stages)
+    for i, stage in enumerate(stages):
+        if i > 0 and snapshots[i - 1]:
+            trainer.register_op("pre_step", _snapshot_op(out_dir, payload, ends[i - 1], stages[i - 1].name,
+                                                         snapshots[i - 1], dist.is_main))
+        stage.register(trainer, run, start=ends[i - 1] if i else 0)
+    trainer.register_hook(LogHook(run.logger, cfg.log_every))
     if cfg.eval_every and dist.is_main:
-        from ..eval import evaluate_drop_rates
-
-        def periodic_eval(tr):
-            sweep = evaluate_drop_rates(
-                _inference_policy(cfg, policy), cfg.env, drop_rates=[0.0], episodes=cfg.eval_episodes,
-                seed=cfg.seed + 10_000, target_return=cfg.target_return, max_steps=cfg.eval_max_steps,
-                progress=False, agent=cfg.method,
-            )
-            row = sweep.summary()[0]
-            return {"return": row["return_mean"], "normalized": row["normalized_mean"]}
-
-        trainer.register_hook(EvalHook(periodic_eval, cfg.eval_every, policy, logger))
-    trainer.register_hook(
-        CheckpointHook(ckpt_path, cfg.checkpoint_every, extra=payload, enabled=dist.is_main)
-    )
+        trainer.register_hook(EvalHook(_periodic_eval(cfg, method, run.policy), cfg.eval_every, run.policy, run.logger))
+    trainer.register_hook(CheckpointHook(ckpt_path, cfg.checkpoint_every, extra=payload, enabled=dist.is_main))
 
     paths = run_trainer(trainer, cfg, out_dir, ckpt_path, resume=resume, write_config=dist.is_main)
     if paths.get("interrupted"):
         return paths
-    extra = {"distributed": _check_ranks(policy, sampler)} if dist.enabled else {}
+    extra = {"distributed": _check_ranks(run.policy, run.sampler)} if dist.enabled else {}
     if dist.is_main:
         save_checkpoint(out_dir / "final.pt", {**payload(), **extra})
-        if not finetune and not online:
-            save_checkpoint(out_dir / "main.pt", payload("main"))
-    paths.update(final=out_dir / "final.pt", main=out_dir / "main.pt", logs=trainer.last_logs)
-    if online:
-        paths.update(offline=out_dir / "offline.pt", online=online_setup.summary())
-    from .distributed import cleanup_distributed
-
+        for name in snapshots[-1]:  # the snapshots of the last stage are the end of training
+            save_checkpoint(out_dir / name, payload(Path(name).stem))
+    paths.update(final=out_dir / "final.pt", main=out_dir / "main.pt", offline=out_dir / "offline.pt",
+                 logs=trainer.last_logs)
+    for stage in stages:
+        paths.update(stage.summary() or {})
     cleanup_distributed(dist)
     return paths
+
+
+def _snapshot_op(out_dir: Path, payload, at_step: int, stage_name: str, names, enabled: bool):
+    """A ``pre_step`` op writing ``names`` when the stage ``stage_name`` has run to ``at_step``."""
+
+    def snapshot(tr):
+        if tr.step == at_step and tr.stage == stage_name and enabled:
+            for name in names:
+                save_checkpoint(out_dir / name, payload(Path(name).stem))
+
+    return snapshot
+
+
+def _periodic_eval(cfg: RunConfig, method, policy):
+    from ..eval import evaluate_drop_rates
+
+    def periodic_eval(tr):
+        sweep = evaluate_drop_rates(
+            method.inference_policy(cfg, policy), cfg.env, drop_rates=[0.0], episodes=cfg.eval_episodes,
+            seed=cfg.seed + 10_000, target_return=cfg.target_return, max_steps=cfg.eval_max_steps,
+            progress=False, agent=cfg.method,
+        )
+        row = sweep.summary()[0]
+        return {"return": row["return_mean"], "normalized": row["normalized_mean"]}
+
+    return periodic_eval
 
 
 def run_trainer(trainer, cfg: RunConfig, out_dir: Path, ckpt_path: Path, *, resume: bool,
@@ -426,9 +332,9 @@ def _check_ranks(policy, sampler) -> dict:
 def load_agent(path: Union[str, Path], name: Optional[str] = None) -> Agent:
     """Rebuild the policy stored in a checkpoint (``final.pt``, ``main.pt`` or ``checkpoint.pt``)."""
     from ..data import DatasetStats
+    from ..errors import CheckpointError
 
     path = Path(path)
-    from ..errors import CheckpointError
 
     ck = load_checkpoint(path)
     if "policy_state" not in ck:

@@ -20,7 +20,6 @@ under ``no_grad``.
 """
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Optional
 
 import torch
@@ -36,7 +35,7 @@ __all__ = [
     "TD3BCCriticLoss",
     "TD3BCActorHook",
     "to_transitions",
-    "train_td3bc",
+    "check_transition_data",
 ]
 
 TD3BC_METHODS = ("td3bc", "td3bc_masked")
@@ -154,12 +153,10 @@ def make_td3bc_loss(
 
 def build_td3bc_actor(cfg, stats, model_kwargs: Optional[dict] = None):
     """The actor of a TD3+BC run from its config and dataset statistics (checkpoint loading)."""
-    kw = dict(model_kwargs or _model_kwargs(cfg, stats))
-    return make_td3bc_actor(stats.obs_mean, stats.obs_std, stats.action_low, stats.action_high, hidden=kw["hidden"])
-
-
-def _model_kwargs(cfg, stats) -> dict:
-    return dict(obs_dim=int(stats.obs_dim), act_dim=int(stats.act_dim), hidden=int(cfg.td3bc_hidden))
+    hidden = (model_kwargs or {}).get("hidden", cfg.td3bc_hidden)
+    actor = make_td3bc_actor(stats.obs_mean, stats.obs_std, stats.action_low, stats.action_high, hidden=int(hidden))
+    actor.module[1]._defog_compilable = True  # the MLP: what `compile=True` compiles
+    return actor
 
 
 def to_transitions(batch: TensorDictBase) -> TensorDictBase:
@@ -282,100 +279,24 @@ def _optimizer(td3bc_loss, lr: float) -> torch.optim.Optimizer:
     )
 
 
-def train_td3bc(cfg, out_dir, *, data, stats, info, dist=None, resume: bool = False, progress: bool = True) -> dict:
-    """Train a TD3+BC baseline: the ``td3bc`` branch of :func:`~torchrl_defog.trainers.recipe.train_run`.
-
-    ``train_run`` prepares ``out_dir``, checks ``--resume`` and loads the dataset, then calls this.
-    ``td3bc`` trains on clean data; ``td3bc_masked`` on data dropped at ``cfg.drop_rate`` (mask
-    re-drawn every ``cfg.update_interval`` batches). Uses the ``td3bc_*`` config fields and
-    ``cfg.steps`` (critic updates); DeFog's optimisation fields (``lr``, ``weight_decay``,
-    ``warmup_steps``, ``grad_clip``, ``batch_size``, the model sizes) do not apply. Writes the
-    same files and checkpoint payload as DeFog runs (``main.pt`` = ``final.pt``: there is no
-    finetune stage).
-    """
-    from torchrl.objectives import SoftUpdate
-
-    from ..data import make_transition_buffer
-    from .checkpoint import save_checkpoint
-    from .distributed import DistInfo
-    from .hooks import CheckpointHook, EvalHook, LogHook
-    from .recipe import _make_logger
-    from .trainer import OfflineTrainer
-
-    if cfg.method not in TD3BC_METHODS:
-        raise ValueError(f"train_td3bc: method must be one of {TD3BC_METHODS}, got {cfg.method!r}")
-    dist = dist or DistInfo()
-    if dist.enabled:
-        raise NotImplementedError(f"method {cfg.method!r} trains on one process; launch it without torchrun")
+def check_transition_data(method: str, data) -> None:
+    """TD3+BC's MLPs need flat observations and continuous actions (MuJoCo)."""
     obs, act = data["observation"], data["action"]
     if obs.ndim != 2 or act.ndim != 2 or not act.is_floating_point():
         raise ValueError(
-            f"method {cfg.method!r} needs flat observations and continuous actions (MuJoCo), got "
+            f"method {method!r} needs flat observations and continuous actions (MuJoCo), got "
             f"observation {tuple(obs.shape[1:])} and action {tuple(act.shape[1:])} of dtype {act.dtype}"
         )
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    ckpt_path = out_dir / "checkpoint.pt"
-    # stats come from the recipe's loader with the env's action box (DatasetStats(info=...)):
-    # the actor's tanh spans it, not the range the behaviour policy happened to use
 
-    torch.manual_seed(cfg.seed)
-    model_kwargs = _model_kwargs(cfg, stats)
-    actor = build_td3bc_actor(cfg, stats, model_kwargs)
-    critic = make_td3bc_critic(stats.obs_mean, stats.obs_std, stats.act_dim, hidden=model_kwargs["hidden"])
-    td3bc = make_td3bc_loss(
-        actor, critic, alpha=cfg.td3bc_alpha, policy_noise=cfg.td3bc_policy_noise,
-        noise_clip=cfg.td3bc_noise_clip, gamma=cfg.td3bc_gamma,
-    )
-    target_updater = SoftUpdate(td3bc, tau=cfg.td3bc_tau)
-    rb = make_transition_buffer(
-        data,
-        batch_size=cfg.td3bc_batch_size,
-        drop_rate=cfg.drop_rate if cfg.method == "td3bc_masked" else 0.0,
-        update_interval=cfg.update_interval,
-        length_weighted=cfg.length_weighted,
-        seed=cfg.seed * 1_000_003,
-    )
-    loss = TD3BCCriticLoss(td3bc)
-    trainer = OfflineTrainer(
-        loss, rb, _optimizer(td3bc, cfg.td3bc_lr), total_steps=cfg.steps, grad_clip=None, progress=progress,
-    )
-    trainer.register_op("batch_process", to_transitions)
-    trainer.register_hook(TD3BCActorHook(td3bc, target_updater, cfg.td3bc_policy_freq))
-    logger = _make_logger(cfg, out_dir, dist)
-    trainer.register_hook(LogHook(logger, cfg.log_every))
 
-    def payload(stage: str = "main"):
-        return {
-            "config": cfg.to_dict(),
-            "model_kwargs": model_kwargs,
-            "stats": stats.to_dict(),
-            "dataset": {"id": cfg.dataset_id, "env_id": getattr(info, "env_id", None), "level": getattr(info, "level", None)},
-            "policy_state": actor.state_dict(),
-            "step": trainer.step,
-            "stage": stage,
-        }
+_MOVED = {
+    "train_td3bc": "TD3+BC runs are torchrl_defog.trainers.recipe.train_run(cfg, out_dir) with "
+                   "cfg.method 'td3bc' or 'td3bc_masked' (the method object: "
+                   "torchrl_defog.trainers.algorithms.TD3BCMethod)",
+}
 
-    if cfg.eval_every:
-        from ..eval import evaluate_drop_rates
 
-        def periodic_eval(tr):
-            sweep = evaluate_drop_rates(
-                actor, cfg.env, drop_rates=[0.0], episodes=cfg.eval_episodes, seed=cfg.seed + 10_000,
-                target_return=cfg.target_return, max_steps=cfg.eval_max_steps, progress=False, agent=cfg.method,
-            )
-            row = sweep.summary()[0]
-            return {"return": row["return_mean"], "normalized": row["normalized_mean"]}
-
-        trainer.register_hook(EvalHook(periodic_eval, cfg.eval_every, actor, logger))
-    trainer.register_hook(CheckpointHook(ckpt_path, cfg.checkpoint_every, extra=payload))
-
-    from .recipe import run_trainer
-
-    paths = run_trainer(trainer, cfg, out_dir, ckpt_path, resume=resume)
-    if paths.get("interrupted"):
-        return paths
-    save_checkpoint(out_dir / "final.pt", payload())
-    save_checkpoint(out_dir / "main.pt", payload())
-    paths.update(final=out_dir / "final.pt", main=out_dir / "main.pt", logs=trainer.last_logs)
-    return paths
+def __getattr__(name: str):
+    if name in _MOVED:
+        raise AttributeError(f"torchrl_defog.trainers.td3bc.{name} moved: {_MOVED[name]}")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -20,6 +20,8 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("config fields (override the preset)")
     defaults = RunConfig()
     for f in fields(RunConfig):
+        if f.name == "preset":  # chosen by --preset above
+            continue
         flag = f"--{f.name.replace('_', '-')}"
         if isinstance(getattr(defaults, f.name), bool):  # `--compile` alone means true
             g.add_argument(flag, dest=f"cfg_{f.name}", default=None, metavar="V", nargs="?", const="true")

@@ -1,31 +1,36 @@
-"""Typed run configurations and the paper's per-dataset presets.
+"""The run configuration schema: :class:`RunConfig`, one flat dataclass.
 
 A :class:`RunConfig` holds everything one training run needs (dataset, model, optimisation, the
-two DeFog stages, evaluation). Presets are named ``<env>-<level>`` (the paper's Appendix B
-table, full-size model), ``<env>-<level>-small`` (same drop rates and target, a model and
-step budget sized for 2 CPU cores) and ``<env>-<level>-base`` (3x the small training compute,
-the budget of RESULTS.md's nine-setting table). Every field can be overridden, e.g. from the CLI with
-``--set steps=2000`` or ``--steps 2000``.
+stages, evaluation); it is also the checkpoint's and ``config.json``'s format and the CLI surface
+(one ``--<field>`` flag each, ``--set name=value``). :meth:`RunConfig.validate` checks the values
+every method shares and then asks the run's method (:data:`METHODS`, the method registry) and
+env family to check theirs; which fields a method reads is the method's to say
+(:meth:`~torchrl_defog.trainers.algorithms.Method.check_fields`).
 
 Examples:
-    >>> from torchrl_defog.configs import get_preset
-    >>> cfg = get_preset("hopper-medium-small", steps=100)
-    >>> cfg.target_return, cfg.drop_rate, cfg.finetune_drop_rate, cfg.steps
-    (4000.0, 0.5, 0.8, 100)
+    >>> from torchrl_defog.configs import RunConfig
+    >>> cfg = RunConfig(env="walker2d", method="dt", steps=100)
+    >>> cfg.dataset_id, cfg.replace(seed=3).seed
+    ('defog/walker2d/medium-v0', 3)
+    >>> RunConfig(method="bc")
+    Traceback (most recent call last):
+    ...
+    ValueError: method must be one of ('defog', 'dt', 'td3bc', 'td3bc_masked'), got 'bc'
 """
 from __future__ import annotations
 
 import dataclasses
 import json
 from dataclasses import dataclass, fields
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any, Dict, Optional, Tuple
 
-from ._validation import check_device_name, check_precision, check_rate
+from .._registry import METHOD_REGISTRY, family_for
+from .._validation import check_device_name, check_precision, check_rate
 
-__all__ = ["RunConfig", "PRESETS", "get_preset", "list_presets", "ENV_TARGETS"]
+__all__ = ["RunConfig", "METHODS"]
 
-METHODS = ("defog", "dt", "td3bc", "td3bc_masked")
-HEADS = ("gaussian", "deterministic")
+#: The registered method names (a live view of the method registry).
+METHODS = METHOD_REGISTRY
 
 
 @dataclass
@@ -45,6 +50,9 @@ class RunConfig:
     """Minari dataset id or path; None means ``defog/<env>/<level>-v0`` under the Minari root."""
     dataset_root: Optional[str] = None
     """Directory holding Minari datasets (defaults to MINARI_DATASETS_PATH / ~/.minari)."""
+    preset: Optional[str] = None
+    """The preset this config was made from (set by :func:`get_preset`; None: the defaults
+    below). A field the method does not read must keep the preset's value."""
 
     # -- method -------------------------------------------------------------------------------
     method: str = "defog"
@@ -142,6 +150,7 @@ class RunConfig:
     # -- evaluation ---------------------------------------------------------------------------
     target_return: float = 4000.0
     eval_drop_rates: Tuple[float, ...] = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+    """Test drop rates of ``defog eval`` for this run's checkpoints when ``--drop-rates`` is not given."""
     eval_episodes: int = 5
     eval_max_steps: int = 1000
     eval_every: int = 0
@@ -189,9 +198,7 @@ class RunConfig:
 
     def validate(self) -> "RunConfig":
         if self.method not in METHODS:
-            raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
-        if self.head not in HEADS:
-            raise ValueError(f"head must be one of {HEADS}, got {self.head!r}")
+            raise ValueError(f"method must be one of {tuple(METHODS)}, got {self.method!r}")
         check_rate(self.drop_rate, "drop_rate")
         if isinstance(self.max_delay, bool) or int(self.max_delay) != self.max_delay or self.max_delay < 0:
             raise ValueError(f"max_delay must be an integer >= 0, got {self.max_delay!r}")
@@ -234,14 +241,18 @@ class RunConfig:
         if self.rtg_scale <= 0:
             raise ValueError(f"rtg_scale must be > 0, got {self.rtg_scale!r}")
         self._validate_online()
-        for name in ("td3bc_policy_freq", "td3bc_hidden", "td3bc_batch_size"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
-        for name in ("td3bc_tau", "td3bc_gamma"):
-            check_rate(getattr(self, name), name)
-        for name in ("td3bc_alpha", "td3bc_policy_noise", "td3bc_noise_clip", "td3bc_lr"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        method = METHODS.get(self.method)
+        method.validate(self)  # the method's own fields
+        if self.online_steps is not None:
+            if not getattr(method, "supports_online", False):
+                raise ValueError(f"an online stage (online_steps) needs a method that supports one "
+                                 f"({', '.join(m for m, o in METHODS.items() if getattr(o, 'supports_online', False))}), "
+                                 f"got method {self.method!r}")
+            for env in (self.env, self.online_env or self.env):
+                family = family_for(env)
+                if not family.supports_online:
+                    raise ValueError(f"the online stage (online_steps) is not supported for {family.name} envs "
+                                     f"(env {env!r})")
         return self
 
     def _validate_online(self) -> None:
@@ -252,8 +263,6 @@ class RunConfig:
                     f"stage), got {self.online_steps!r}"
                 )
             self.online_steps = int(self.online_steps)
-            if self.method not in ("defog", "dt"):
-                raise ValueError(f"an online stage needs method defog or dt, got {self.method!r}")
         for name in ("online_updates_per_rollout", "online_rollouts", "online_buffer_size", "online_frames_per_batch"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
@@ -294,145 +303,20 @@ class RunConfig:
     def replace(self, **overrides) -> "RunConfig":
         return RunConfig.from_dict({**self.to_dict(), **overrides})
 
+    def baseline(self) -> "RunConfig":
+        """The config this one was made from: its preset, else the defaults (for the method's
+        check of fields it does not read)."""
+        if self.preset is None:
+            return RunConfig(method=self.method)
+        from .presets import PRESETS
+
+        if self.preset not in PRESETS:
+            raise ValueError(f"preset {self.preset!r} (the config's preset field) is not a known preset")
+        return PRESETS[self.preset]
+
     @property
     def dataset_id(self) -> str:
         return self.dataset or f"defog/{self.env}/{self.level}-v0"
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
-
-
-def parse_override(cfg_cls, name: str, text: str):
-    """Parse ``text`` into the type of field ``name`` of ``cfg_cls`` (for ``--set name=value``)."""
-    by_name = {f.name: f for f in fields(cfg_cls)}
-    if name not in by_name:
-        raise ValueError(f"unknown config field {name!r}; known fields: {sorted(by_name)}")
-    default = getattr(cfg_cls(), name)
-    if isinstance(default, bool):
-        low = text.strip().lower()
-        if low in ("1", "true", "yes", "on"):
-            return True
-        if low in ("0", "false", "no", "off"):
-            return False
-        raise ValueError(f"{name} expects a boolean, got {text!r}")
-    if isinstance(default, tuple):
-        items = [t for t in text.replace(" ", "").split(",") if t]
-        if default and isinstance(default[0], float):
-            return tuple(float(t) for t in items)
-        return tuple(items)
-    if default is None:
-        return None if text.lower() in ("none", "") else text
-    try:
-        return type(default)(text)
-    except ValueError:
-        raise ValueError(f"{name} expects {type(default).__name__}, got {text!r}") from None
-
-
-# -- presets ---------------------------------------------------------------------------------
-# Paper, Appendix B: target return, training drop rate, finetuning drop rate per dataset.
-_PAPER_TABLE = {
-    ("halfcheetah", "expert"): (12000.0, 0.5, 0.5),
-    ("halfcheetah", "medium"): (12000.0, 0.8, 0.8),
-    ("halfcheetah", "medium-replay"): (12000.0, 0.8, 0.8),
-    ("hopper", "expert"): (4000.0, 0.9, 0.9),
-    ("hopper", "medium"): (4000.0, 0.5, 0.8),
-    ("hopper", "medium-replay"): (4000.0, 0.8, 0.8),
-    ("walker2d", "expert"): (5000.0, 0.9, 0.9),
-    ("walker2d", "medium"): (5000.0, 0.8, 0.8),
-    ("walker2d", "medium-replay"): (5000.0, 0.8, 0.8),
-}
-ENV_TARGETS = {"hopper": 4000.0, "halfcheetah": 12000.0, "walker2d": 5000.0}
-
-# Paper, Appendix B common parameters (MuJoCo).
-_PAPER_COMMON = dict(
-    hidden=512, n_layer=4, n_head=4, context_len=20, dropout=0.1, lr=1e-4, weight_decay=1e-3,
-    batch_size=256, steps=100_000, finetune_steps=20_000, warmup_steps=10_000, update_interval=100,
-    grad_clip=0.25, max_drop_span=1000, eval_episodes=10, eval_every=10_000, checkpoint_every=5_000,
-    log_every=100,
-)
-# Sized for 2 CPU cores: ~25 ms per training step, a few minutes per run.
-_SMALL_COMMON = dict(
-    hidden=64, n_layer=2, n_head=1, context_len=20, dropout=0.1, lr=1e-3, weight_decay=1e-3,
-    batch_size=32, steps=3000, finetune_steps=600, warmup_steps=300, update_interval=100,
-    grad_clip=0.25, max_drop_span=64, eval_episodes=5,
-)
-
-
-# Between small and the paper (issue #13): 3.0x the small preset's training compute (steps x
-# batch at the same model; 5400 x 64 against 3600 x 32), the paper's weight decay, clipping,
-# mask interval and 10% warm-up, 10 evaluation episodes. Measured with two runs side by side on
-# 2 cores (one thread each, bf16, AMX CPU): ~40 ms per step, ~4 min per DeFog run, ~3.2 min per
-# DT run. The head (deterministic) was chosen by a pilot on hopper-medium (RESULTS.md).
-_BASE_COMMON = dict(
-    hidden=64, n_layer=2, n_head=1, context_len=20, dropout=0.1, lr=1e-3, weight_decay=1e-3,
-    batch_size=64, steps=4500, finetune_steps=900, warmup_steps=450, update_interval=100,
-    grad_clip=0.25, max_drop_span=64, eval_episodes=10, checkpoint_every=500, head="deterministic",
-)
-
-
-def _build_presets() -> Dict[str, RunConfig]:
-    out = {}
-    for (env, level), (target, rate, ft_rate) in _PAPER_TABLE.items():
-        base = dict(env=env, level=level, target_return=target, drop_rate=rate, finetune_drop_rate=ft_rate)
-        out[f"{env}-{level}"] = RunConfig(**base, **_PAPER_COMMON)
-        out[f"{env}-{level}-small"] = RunConfig(**base, **_SMALL_COMMON)
-        out[f"{env}-{level}-base"] = RunConfig(**base, **_BASE_COMMON)
-    # a tiny preset for tests / smoke runs
-    out["tiny"] = RunConfig(
-        env="hopper", level="medium", hidden=16, n_layer=1, n_head=1, context_len=5, batch_size=8,
-        steps=20, finetune_steps=10, warmup_steps=5, update_interval=5, max_drop_span=16,
-        eval_episodes=2, eval_drop_rates=(0.0, 0.8), eval_max_steps=50, log_every=5,
-        checkpoint_every=10, target_return=4000.0, drop_rate=0.5, finetune_drop_rate=0.8,
-    )
-    out.update(_atari_presets())
-    return out
-
-
-# Paper, Appendix B.2 (Atari): target return, training drop rate (start, end), finetuning rate.
-_ATARI_TABLE = {
-    "qbert": (14000.0, (None, 0.4), 0.5),
-    "seaquest": (1150.0, (0.0, 0.8), 0.8),
-    "breakout": (90.0, (0.0, 0.8), 0.8),
-}
-# return-to-go divisor per game (returns of order 1-10 at the model input)
-_ATARI_RTG_SCALE = {"qbert": 1000.0, "seaquest": 100.0, "breakout": 10.0}
-_ATARI_PAPER = dict(
-    hidden=128, n_layer=6, n_head=8, context_len=30, dropout=0.1, lr=6e-4, weight_decay=0.1,
-    batch_size=128, grad_clip=1.0, update_interval=1000, steps=100_000, finetune_steps=20_000,
-    warmup_steps=10_000, max_drop_span=100, timestep_embedding=True, max_timestep=10_000,
-    eval_episodes=10, eval_max_steps=27_000, checkpoint_every=5_000, log_every=100,
-)
-# Sized for one CPU thread: ~0.2 s per step (the CNN dominates), a few minutes per run.
-_ATARI_SMALL = dict(
-    hidden=64, n_layer=2, n_head=2, context_len=8, dropout=0.1, lr=6e-4, weight_decay=0.1,
-    batch_size=16, grad_clip=1.0, update_interval=50, steps=800, finetune_steps=200,
-    warmup_steps=100, max_drop_span=32, timestep_embedding=True, max_timestep=2048,
-    eval_episodes=3, eval_max_steps=1000, checkpoint_every=200, log_every=50,
-)
-
-
-def _atari_presets() -> Dict[str, RunConfig]:
-    out = {}
-    for game, (target, (start, rate), ft_rate) in _ATARI_TABLE.items():
-        for level in ("expert", "medium", "mixed"):
-            base = dict(
-                env=game, level=level, target_return=target, drop_rate=rate, drop_rate_start=start,
-                finetune_drop_rate=ft_rate, rtg_scale=_ATARI_RTG_SCALE[game],
-            )
-            out[f"{game}-{level}"] = RunConfig(**base, **_ATARI_PAPER)
-            out[f"{game}-{level}-small"] = RunConfig(**base, **_ATARI_SMALL)
-    return out
-
-
-PRESETS: Dict[str, RunConfig] = _build_presets()
-
-
-def list_presets() -> List[str]:
-    return sorted(PRESETS)
-
-
-def get_preset(name: str, **overrides) -> RunConfig:
-    """A copy of preset ``name`` with ``overrides`` applied (validated)."""
-    if name not in PRESETS:
-        raise ValueError(f"unknown preset {name!r}; available: {', '.join(list_presets())}")
-    return PRESETS[name].replace(**overrides)
