@@ -184,7 +184,7 @@ def test_captions_keep_the_size_and_mp4_falls_back_to_gif(tiny_checkpoint, tmp_p
     plain = render_frames(rec, width=64, height=64, captions=False, indices=[2])[0]
     assert not np.array_equal(frames[2], plain)
     assert (frames[2][-4:] > 200).mean() > 0.5  # the caption band is white
-    monkeypatch.setattr(R, "_mp4_writer", lambda path, fps: (None, "no MP4 encoder (test)"))
+    monkeypatch.setattr(R.encode, "_mp4_writer", lambda path, fps: (None, "no MP4 encoder (test)"))
     out = save_video(frames, tmp_path / "v.mp4", fps=10)
     assert out.suffix == ".gif" and out.exists()
     assert "writing a GIF instead" in capsys.readouterr().err

@@ -310,3 +310,48 @@ def test_a_new_env_family_is_one_file(tiny_dataset_root, tmp_path, toy_family):
         assert math.isclose(row["normalized"], row["return"] / 10.0, rel_tol=1e-9, abs_tol=1e-9)
     with pytest.raises(ValueError, match="online stage .* not supported for toy_test envs"):
         cfg.replace(online_steps=2)
+
+
+# -- files written before the reshape still load ----------------------------------------------------
+OLD = __import__("pathlib").Path(__file__).parent.parent / "fixtures" / "pre_reshape"
+
+
+def test_pre_reshape_checkpoints_and_configs_load():
+    from tensordict import TensorDict
+
+    for method in ("defog", "td3bc"):
+        cfg = RunConfig.from_dict(__import__("json").loads((OLD / method / "config.json").read_text()))
+        assert cfg.method == method and cfg.preset is None  # the field did not exist then
+        agent = load_agent(OLD / method / "final.pt")
+        assert agent.cfg.to_dict() == cfg.to_dict() and agent.name == method
+    agent = load_agent(OLD / "td3bc" / "final.pt")
+    assert agent.inference(TensorDict({"observation": torch.zeros(2, 11)}, [2]))["action"].shape == (2, 3)
+
+
+def test_pre_reshape_run_resumes(tmp_path):
+    import json
+    import shutil
+
+    from torchrl_defog.datasets import generate_dataset
+
+    generate_dataset("hopper", "medium", steps=300, out=tmp_path / "minari")  # the fixture's data
+    run = tmp_path / "run"
+    shutil.copytree(OLD / "defog", run)
+    old = json.loads((run / "config.json").read_text())
+    cfg = RunConfig.from_dict({**old, "dataset_root": str(tmp_path / "minari")})
+    out = train_run(cfg, run, resume=True, progress=False)  # finished: resumes at its last step
+    final, before = load_checkpoint(out["final"]), load_checkpoint(OLD / "defog" / "final.pt")
+    assert final["step"] == before["step"] == 6
+    assert all(torch.equal(final["policy_state"][k], v) for k, v in before["policy_state"].items())
+
+
+def test_defog_eval_default_rates_are_the_runs(tiny_dataset_root, tmp_path):
+    from torchrl_defog.cli import main
+
+    out = train_run(get_preset("tiny", method="dt", steps=2, dataset_root=str(tiny_dataset_root), logger="none"),
+                    tmp_path / "dt", progress=False)
+    rc = main(["eval", str(out["final"]), "--episodes", "1", "--max-steps", "5", "--out", str(tmp_path / "ev"),
+               "--no-progress"])
+    rows = (tmp_path / "ev" / "dt.csv").read_text().splitlines()
+    rates = sorted({float(r.split(",")[rows[0].split(",").index("drop_rate")]) for r in rows[1:]})
+    assert rc == 0 and rates == [0.0, 0.8]  # the tiny preset's eval_drop_rates

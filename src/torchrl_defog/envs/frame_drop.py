@@ -1,44 +1,25 @@
 """FrameDropTransform: the Random Dropping MDP of the paper (section 3.1) as a TorchRL transform."""
 from __future__ import annotations
 
-import operator
 import secrets
 from collections.abc import Sequence
 from typing import Optional, Union
 
 import torch
 from tensordict import NestedKey, TensorDictBase, unravel_key
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
-from torchrl.envs import EnvBase, Transform, TransformedEnv
+from torchrl.data import Composite
+from torchrl.envs import Transform, TransformedEnv
 from torchrl.envs.transforms import Compose
 
-from ..drop import DropProcess, as_drop_process, check_rate, counter_uniform, splitmix64_int
+from ..drop import DropProcess
+from ._frame_drop_config import check_max_drop_span, check_reset_keys, resolve_processes
+from ._frame_drop_specs import _COUNTER_KEY, _SPAN_KEY, added_specs, check_in_keys, held_layout
+from ._frame_drop_streams import _EPISODE_SHIFT, _DropSeedHook, _DropStreams, _to_float32
 
 __all__ = ["FrameDropTransform"]
 
-_MASK64 = (1 << 64) - 1
-# batches up to this size draw in plain Python (identical values, far less per-step overhead)
-_PY_DRAW_MAX = 8
-# per-episode draw counters start at episode_index << 32 (default streams)
-_EPISODE_SHIFT = 32
-_INV_2_24 = 1.0 / (1 << 24)
-# private state entries (registered in the state spec, carried by step_mdp and batched envs)
-_COUNTER_KEY = "_frame_drop_counter"
-_SPAN_KEY = "_frame_drop_span"
-_HELD_PREFIX = "_frame_drop_held_"
-_TRUE_PREFIX = "_frame_drop_true_"
 
-
-def _to_float32(p: float) -> float:
-    # drop probabilities are compared in float32 on the tensor path; do the same in Python
-    return float(torch.tensor(p, dtype=torch.float32))
-
-
-def _flat_key(key: NestedKey) -> str:
-    return key if isinstance(key, str) else ".".join(key)
-
-
-class FrameDropTransform(Transform):
+class FrameDropTransform(_DropStreams, Transform):
     """Randomly drops observation frames, as the Random Dropping MDP of DeFog (ICLR 2023).
 
     After every step a drop draw decides whether the new frame is delivered. When it is dropped,
@@ -204,11 +185,7 @@ class FrameDropTransform(Transform):
         super().__init__(in_keys=in_keys, out_keys=in_keys)
         self.drop_span_key = unravel_key(drop_span_key)
         self.dropped_key = unravel_key(dropped_key)
-        if max_drop_span is not None:
-            if isinstance(max_drop_span, bool) or int(max_drop_span) != max_drop_span or max_drop_span < 1:
-                raise ValueError(f"max_drop_span must be a positive integer or None, got {max_drop_span!r}")
-            max_drop_span = int(max_drop_span)
-        self.max_drop_span = max_drop_span
+        self.max_drop_span = check_max_drop_span(max_drop_span)
         self.processes = self._resolve_processes(drop_rate, process)
         self._rate_arg = "drop_rate" if process is None else "process"
         self._p_kd = [_to_float32(float(p.drop_probability(torch.zeros((), dtype=torch.bool)))) for p in self.processes]
@@ -219,112 +196,9 @@ class FrameDropTransform(Transform):
         self.stream_ids = stream_ids
         self.reseed(secrets.randbits(62) if seed is None else seed)
 
-    # -- configuration --------------------------------------------------------------------
-    @staticmethod
-    def _resolve_processes(drop_rate, process) -> list:
-        if process is not None:
-            if isinstance(process, DropProcess):
-                return [process]
-            if isinstance(process, Sequence) and not isinstance(process, str):
-                procs = [as_drop_process(None, p) for p in process]
-                if not procs:
-                    raise ValueError("process must be a DropProcess or a non-empty sequence of them, got []")
-                return procs
-            return [as_drop_process(None, process)]  # raises a TypeError naming the type
-        if isinstance(drop_rate, torch.Tensor):
-            if drop_rate.ndim > 1:
-                raise ValueError(
-                    f"drop_rate must be a number or a 1-D sequence (one rate per sub-env), "
-                    f"got a tensor of shape {tuple(drop_rate.shape)}"
-                )
-            drop_rate = drop_rate.reshape(-1).tolist() if drop_rate.ndim == 1 else drop_rate.item()
-        if isinstance(drop_rate, Sequence) and not isinstance(drop_rate, str):
-            if len(drop_rate) == 0:
-                raise ValueError("drop_rate must be a number or a non-empty sequence, got []")
-            return [as_drop_process(check_rate(r, f"drop_rate[{i}]")) for i, r in enumerate(drop_rate)]
-        return [as_drop_process(drop_rate)]
-
-    @property
-    def stream_ids(self) -> Optional[list]:
-        """Explicit drop-stream ids (one per sub-env), or ``None`` for the batch-index default."""
-        return self._stream_ids
-
-    @stream_ids.setter
-    def stream_ids(self, value) -> None:
-        if value is not None:
-            if isinstance(value, torch.Tensor):
-                value = value.reshape(-1).tolist()
-            elif isinstance(value, int):
-                value = [value]
-            try:
-                value = [operator.index(v) for v in value]
-            except TypeError:
-                raise TypeError(f"stream_ids must be None or a sequence of ints, got {value!r}") from None
-            if not value:
-                raise ValueError("stream_ids must be None or a non-empty sequence of ints, got []")
-            shape = self.__dict__.get("_batch_shape")
-            if shape is not None:
-                self._check_numel("stream_ids", len(value), shape, allow_one=False)
-        self._stream_ids = value
-        self.__dict__["_cache"] = {}
-
-    def reseed(self, seed: int) -> None:
-        """Re-seed the drop streams and restart the episode count (``env.set_seed`` calls it)."""
-        try:
-            if isinstance(seed, bool):
-                raise TypeError
-            seed = operator.index(seed.item() if isinstance(seed, torch.Tensor) else seed)
-        except (TypeError, ValueError, RuntimeError):
-            raise TypeError(f"seed must be an int, got {seed!r}") from None
-        self.seed = int(seed)
-        s = self.seed & _MASK64
-        self._seed_signed = s - (1 << 64) if s >= (1 << 63) else s  # counter_uniform takes int64
-        self._episode_index = None  # per sub-env, allocated with the batch shape
-        self._cache = {}
-
-    @staticmethod
-    def _check_numel(name: str, n: int, batch_shape: torch.Size, allow_one: bool = True) -> None:
-        numel = batch_shape.numel()
-        if n != numel and not (allow_one and n == 1):
-            expected = "one value or one per sub-env" if allow_one else "one per sub-env (sub-envs sharing a stream would drop together)"
-            raise ValueError(
-                f"{name} has {n} entries but the env has batch_size {tuple(batch_shape)} "
-                f"({numel} sub-envs): give {expected}"
-            )
-
-    def _set_batch_shape(self, batch_shape: torch.Size) -> None:
-        if self._batch_shape == batch_shape:
-            return
-        self._check_numel(self._rate_arg, len(self.processes), batch_shape)
-        if self._stream_ids is not None:
-            self._check_numel("stream_ids", len(self._stream_ids), batch_shape, allow_one=False)
-        self._batch_shape = batch_shape
-        self._episode_index = None
-        self._cache = {}
-
-    def _tables(self, device: torch.device) -> dict:
-        """Per-sub-env constants (Python lists and tensors), built once per device."""
-        tables = self._cache.get(device)
-        if tables is None:
-            shape = self._batch_shape
-            n = shape.numel()
-            p_kd = self._p_kd * n if len(self._p_kd) == 1 else list(self._p_kd)
-            p_dd = self._p_dd * n if len(self._p_dd) == 1 else list(self._p_dd)
-            streams = list(range(n)) if self._stream_ids is None else list(self._stream_ids)
-            tshape = (*shape, 1)
-            seed_hash = splitmix64_int(self.seed & _MASK64)
-            tables = {
-                "n": n,
-                "python": n <= _PY_DRAW_MAX and device.type == "cpu",
-                "p_kd": p_kd,
-                "p_dd": p_dd,
-                "stream_hash": [splitmix64_int(seed_hash ^ (s & _MASK64)) for s in streams],
-                "t_p_kd": torch.tensor(p_kd, dtype=torch.float32, device=device).view(tshape),
-                "t_p_dd": torch.tensor(p_dd, dtype=torch.float32, device=device).view(tshape),
-                "t_streams": torch.tensor(streams, dtype=torch.int64, device=device).view(tshape),
-            }
-            self._cache[device] = tables
-        return tables
+    # -- configuration (the stream state: seed, stream ids, batch shape, draws: _DropStreams) --
+    _resolve_processes = staticmethod(resolve_processes)
+    _check_reset_keys = staticmethod(check_reset_keys)
 
     # -- specs ------------------------------------------------------------------------------
     def _layout(self) -> list:
@@ -339,11 +213,7 @@ class FrameDropTransform(Transform):
         if pairs is None:
             parent = self.parent
             state_spec = parent.full_state_spec if parent is not None else None
-            inputs = set(state_spec.keys(True, True)) if state_spec is not None else set()
-            pairs = [
-                (key, _HELD_PREFIX + _flat_key(key), (_TRUE_PREFIX + _flat_key(key)) if key in inputs else None)
-                for key in self.in_keys
-            ]
+            pairs = held_layout(self.in_keys, state_spec)
             self.__dict__["_pairs"] = pairs
         return pairs
 
@@ -353,41 +223,12 @@ class FrameDropTransform(Transform):
 
     def _new_specs(self, observation_spec: Composite) -> tuple:
         """Specs of the entries this transform adds: (observation entries, state entries)."""
-        shape = observation_spec.shape
-        device = observation_spec.device
-        self._set_batch_shape(torch.Size(shape))
+        self._set_batch_shape(torch.Size(observation_spec.shape))
         self._check_in_keys(observation_spec)
-        scalar = (*shape, 1)
-        if self.max_drop_span is None:
-            span_spec = Unbounded(shape=scalar, dtype=torch.int64, device=device)
-        else:
-            span_spec = Bounded(0, self.max_drop_span, shape=scalar, dtype=torch.int64, device=device)
-        # private state: what the next step reads. The public entries (in_keys, drop span,
-        # dropped flag) are outputs only, so later transforms may rewrite or reshape them freely.
-        state = {
-            _COUNTER_KEY: Unbounded(shape=scalar, dtype=torch.int64, device=device),
-            _SPAN_KEY: span_spec.clone(),
-        }
-        for key, held_key, true_key in self._layout():
-            state[held_key] = observation_spec[key].clone()
-            if true_key is not None:
-                state[true_key] = observation_spec[key].clone()
-        added = {
-            self.drop_span_key: span_spec,
-            self.dropped_key: Categorical(2, shape=scalar, dtype=torch.bool, device=device),
-            **state,
-        }
-        return added, state
+        return added_specs(observation_spec, self._layout(), self.max_drop_span, self.drop_span_key, self.dropped_key)
 
     def _check_in_keys(self, observation_spec: Composite) -> None:
-        available = list(observation_spec.keys(True, True))
-        for key in self.in_keys:
-            if key not in available:
-                raise KeyError(
-                    f"FrameDropTransform: in_key {key!r} is not in the observation spec of the env "
-                    f"it is attached to; available keys: {available}. To hold 'return_to_go', place "
-                    "the transform after TargetReturn(..., out_keys=['return_to_go'])."
-                )
+        check_in_keys(self.in_keys, observation_spec)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         added, _ = self._new_specs(observation_spec)
@@ -424,50 +265,6 @@ class FrameDropTransform(Transform):
             obs_spec = parent.full_observation_spec
             self._check_in_keys(obs_spec)
             self._set_batch_shape(torch.Size(obs_spec.shape))
-
-    @staticmethod
-    def _check_reset_keys(reset_keys) -> None:
-        if len(reset_keys) != 1:
-            raise RuntimeError(
-                "FrameDropTransform supports envs with a single reset key (one done signal per "
-                f"sub-env), but the env it is attached to has reset keys {list(reset_keys)}; "
-                "multi-agent / nested-done envs are not supported"
-            )
-
-    # -- state_dict ---------------------------------------------------------------------------
-    def get_extra_state(self) -> dict:
-        """The drop streams' state, saved by ``state_dict()`` (plain data and tensors only).
-
-        The seed, the explicit stream ids and the per-sub-env episode count (which sets the
-        draw counter of the next episode with default streams). The per-step draw counter of a
-        running episode lives in the env's data (``"_frame_drop_counter"``), next to the held
-        frames, as any TorchRL env state does.
-        """
-        episodes = self._episode_index
-        return {
-            "seed": int(self.seed),
-            "stream_ids": None if self._stream_ids is None else list(self._stream_ids),
-            "episode_index": None if episodes is None else episodes.detach().cpu().clone(),
-        }
-
-    def set_extra_state(self, state: dict) -> None:
-        """Restore what :meth:`get_extra_state` saved (``load_state_dict`` calls it)."""
-        if not isinstance(state, dict) or not {"seed", "stream_ids", "episode_index"} <= set(state):
-            raise ValueError(
-                "FrameDropTransform.load_state_dict: expected the extra state saved by "
-                f"FrameDropTransform.state_dict() (keys seed, stream_ids, episode_index), got {state!r}"
-            )
-        self.reseed(state["seed"])
-        self.stream_ids = state["stream_ids"]
-        episodes = state["episode_index"]
-        if episodes is not None:
-            episodes = torch.as_tensor(episodes, dtype=torch.int64)
-            if self._batch_shape is not None and episodes.shape != self._batch_shape:
-                raise ValueError(
-                    f"FrameDropTransform.load_state_dict: episode_index has shape "
-                    f"{tuple(episodes.shape)} but the env has batch_size {tuple(self._batch_shape)}"
-                )
-            self._episode_index = episodes.clone()
 
     # -- reset ------------------------------------------------------------------------------
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
@@ -563,14 +360,8 @@ class FrameDropTransform(Transform):
         tables = self._tables(counter.device)
         if tables["python"]:
             dropped, new_span, new_counter, any_dropped = self._draw_python(tables, counter, span)
-        else:
-            u = counter_uniform(self._seed_signed, tables["t_streams"], counter)
-            dropped = u < torch.where(span > 0, tables["t_p_dd"], tables["t_p_kd"])
-            new_span = torch.where(dropped, span + 1, torch.zeros_like(span))
-            if self.max_drop_span is not None:
-                new_span = new_span.clamp_max(self.max_drop_span)
-            new_counter = counter + 1
-            any_dropped = None  # unknown without a device sync; use torch.where
+        else:  # any_dropped is None: unknown without a device sync; use torch.where
+            dropped, new_span, new_counter, any_dropped = self._draw_tensor(tables, counter, span)
         for (key, held_key, true_key), held in zip(layout, held_values):
             fresh = next_tensordict.get(key)
             if true_key is not None:
@@ -590,40 +381,6 @@ class FrameDropTransform(Transform):
         next_tensordict.set(self._counter_key, new_counter)
         return next_tensordict
 
-    def _draw_python(self, tables: dict, counter: torch.Tensor, span: torch.Tensor):
-        # same values as counter_uniform, in plain Python: small batches pay far less overhead.
-        # The previous frame was dropped iff its span is > 0.
-        max_span = self.max_drop_span
-        shape, device = span.shape, span.device
-        if tables["n"] == 1:
-            c, k_prev = counter.item(), span.item()
-            drop = (splitmix64_int(tables["stream_hash"][0] ^ (c & _MASK64)) >> 40) * _INV_2_24 < (
-                tables["p_dd"][0] if k_prev > 0 else tables["p_kd"][0]
-            )
-            k = k_prev + 1 if drop else 0
-            if max_span is not None and k > max_span:
-                k = max_span
-            return (
-                torch.full(shape, drop, dtype=torch.bool, device=device),
-                torch.full(shape, k, dtype=torch.int64, device=device),
-                torch.full(shape, c + 1, dtype=torch.int64, device=device),
-                drop,
-            )
-        dropped, spans = [], []
-        for h, c, k, pkd, pdd in zip(
-            tables["stream_hash"], counter.flatten().tolist(), span.flatten().tolist(),
-            tables["p_kd"], tables["p_dd"],
-        ):
-            drop = (splitmix64_int(h ^ (c & _MASK64)) >> 40) * _INV_2_24 < (pdd if k > 0 else pkd)
-            dropped.append(drop)
-            spans.append((k + 1 if max_span is None or k < max_span else max_span) if drop else 0)
-        return (
-            torch.tensor(dropped, dtype=torch.bool, device=device).view(shape),
-            torch.tensor(spans, dtype=torch.int64, device=device).view(shape),
-            counter + 1,
-            any(dropped),
-        )
-
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         raise NotImplementedError(
             "FrameDropTransform is an env transform (frames are dropped as the env steps); to drop "
@@ -637,33 +394,3 @@ class FrameDropTransform(Transform):
             f"drop_span_key={self.drop_span_key!r}, dropped_key={self.dropped_key!r}, "
             f"max_drop_span={self.max_drop_span}, seed={self.seed})"
         )
-
-
-def _iter_transforms(transform):
-    if isinstance(transform, Compose):
-        for t in transform.transforms:
-            yield from _iter_transforms(t)
-    else:
-        yield transform
-
-
-class _DropSeedHook:
-    """``env.set_seed`` of a TransformedEnv holding FrameDropTransforms: seeds the base env as
-    ``TransformedEnv.set_seed`` does, then re-seeds the drop streams. Survives pickling and
-    deepcopy (SerialEnv deep-copies duplicated envs) bound to the copied env."""
-
-    __slots__ = ("env",)
-
-    def __init__(self, env: EnvBase):
-        self.env = env
-
-    def __call__(self, seed: Optional[int] = None, static_seed: bool = False):
-        out = TransformedEnv.set_seed(self.env, seed, static_seed=static_seed)
-        if seed is not None:
-            for t in _iter_transforms(self.env.transform):
-                if isinstance(t, FrameDropTransform):
-                    t.reseed(seed)
-        return out
-
-    def __reduce__(self):
-        return (_DropSeedHook, (self.env,))

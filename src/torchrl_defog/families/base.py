@@ -52,6 +52,8 @@ class EnvFamily:
     continuous_actions: bool = True
     #: the ODT-style online stage can collect in these envs
     supports_online: bool = False
+    #: ``defog render`` can draw its bodies (MuJoCo scenes)
+    supports_render: bool = False
 
     def owns(self, env: str) -> bool:
         """Whether ``env`` (a short name or an env id) belongs to this family."""

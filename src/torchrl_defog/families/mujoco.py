@@ -30,6 +30,7 @@ class MuJoCoFamily(EnvFamily):
     name = "mujoco"
     continuous_actions = True
     supports_online = True
+    supports_render = True
 
     def owns(self, env: str) -> bool:
         from ..datasets.registry import ENVS

@@ -7,11 +7,15 @@
 - :class:`DeFogInferenceWrapper`: one action per env step from a rolling per-sub-env context;
 - :func:`freeze_trunk`: the paper's freeze-trunk finetuning stage.
 """
-from .actors import DeFogActor, OnlineDeFogActor, make_defog_policy
-from .freeze import freeze_trunk
-from .inference import DeFogInferenceWrapper
-from .transformer import DropSpanDecisionTransformer, load_vanilla_dt_state_dict
+from .._lazy import lazy_exports
 
+# name -> submodule that defines it, imported on first access: ``torchrl_defog.modules.context``
+# (plain torch, used by ``torchrl_defog.deploy``) does not pull in TorchRL and transformers
+_EXPORTS = {
+    "DropSpanDecisionTransformer": ".transformer", "load_vanilla_dt_state_dict": ".transformer",
+    "DeFogActor": ".actors", "OnlineDeFogActor": ".actors", "make_defog_policy": ".actors",
+    "DeFogInferenceWrapper": ".inference", "freeze_trunk": ".freeze",
+}
 __all__ = [
     "DropSpanDecisionTransformer",
     "DeFogActor",
@@ -21,3 +25,4 @@ __all__ = [
     "freeze_trunk",
     "load_vanilla_dt_state_dict",
 ]
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -9,7 +9,7 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from tensordict.utils import NestedKey
 
 from .actors import _ARGS, _DeFogActorBase
-from ..deploy.context import push_context, record_action
+from .context import push_context, record_action
 
 __all__ = ["DeFogInferenceWrapper"]
 
@@ -233,7 +233,7 @@ class DeFogInferenceWrapper(TensorDictModuleBase):
         device = current["observation"].device
         if self._ctx is None or self._age.shape[0] != n:
             self._allocate(current, n, device)
-        # the context logic shared with DeFogController (torchrl_defog.deploy.context)
+        # the context logic shared with DeFogController (torchrl_defog.modules.context)
         ctx, age, pos, mask = push_context(self._ctx, self._age, start, current)
         rows = torch.arange(n, device=device)
         policy_in = TensorDict(

@@ -2,13 +2,15 @@
 from __future__ import annotations
 
 import logging
-import math
-from collections.abc import Mapping
 
 import torch
 from torch import nn
-from torch.nn import functional as F
 from torchrl.modules import DecisionTransformer
+
+from ._dropout import fast_dropout
+from ._gpt2 import gpt2_trunk
+from ._inputs import check_inputs
+from ._legacy import load_vanilla_dt_state_dict, register_defog_model
 
 __all__ = ["DropSpanDecisionTransformer", "load_vanilla_dt_state_dict", "fast_dropout"]
 
@@ -33,66 +35,7 @@ class _TorchRLVocabWarningFilter(logging.Filter):
 logging.getLogger("transformers.configuration_utils").addFilter(_TorchRLVocabWarningFilter())
 
 
-def _compiling() -> bool:
-    return torch.compiler.is_compiling()
-
-
-def _keep_mask(shape: torch.Size, p: float, device) -> torch.Tensor:
-    """Bernoulli(1 - p) mask from 16 random bits per element (one 64-bit draw per 4 elements)."""
-    n = math.prod(shape)
-    bits = torch.randint(-(2**63), 2**63 - 1, ((n + 3) // 4,), dtype=torch.int64, device=device)
-    threshold = round(float(p) * 65536) - 32768  # keep iff the int16 draw >= threshold
-    return (bits.view(torch.int16)[:n] >= threshold).view(shape)
-
-
-def fast_dropout(x: torch.Tensor, p: float, training: bool = True) -> torch.Tensor:
-    """``F.dropout`` with a cheaper mask on CPU (``p`` resolved to 1/65536; same expectation).
-
-    On CPU, ATen draws one Mersenne-Twister number per element, which made dropout ~20% of a
-    small model's training step; here one 64-bit draw gives four 16-bit uniforms. Masks come
-    from the global torch generator (``torch.manual_seed`` fixes them). Other devices use
-    ``F.dropout``.
-
-    Examples:
-        >>> import torch
-        >>> from torchrl_defog.modules.transformer import fast_dropout
-        >>> _ = torch.manual_seed(0)
-        >>> y = fast_dropout(torch.ones(100_000), 0.1)
-        >>> round(float((y == 0).float().mean()), 2), round(float(y.mean()), 2)
-        (0.1, 1.0)
-    """
-    if not training or p == 0.0:
-        return x
-    if p >= 1.0:
-        return x * 0.0
-    if x.device.type != "cpu":
-        return F.dropout(x, p, True)
-    keep = _keep_mask(x.shape, p, x.device)
-    return torch.where(keep, x * (1.0 / (1.0 - p)), torch.zeros((), dtype=x.dtype, device=x.device))
-
-
-def _dropout(x: torch.Tensor, module: nn.Dropout) -> torch.Tensor:
-    # follows the module's own p and train/eval flag (freeze_trunk may change either)
-    return fast_dropout(x, module.p, module.training)
-
-
-def _attention(q, k, v, allowed, dropout: nn.Dropout, scale: float) -> torch.Tensor:
-    p = dropout.p if dropout.training else 0.0
-    if p == 0.0 or q.device.type != "cpu":
-        return F.scaled_dot_product_attention(
-            q, k, v, attn_mask=allowed, is_causal=allowed is None, dropout_p=p, scale=scale
-        )
-    # CPU training with attention dropout: SDPA falls back to its math path and ATen's slow
-    # per-element dropout; the same math with the fast mask
-    T = q.shape[-2]
-    if allowed is None:
-        allowed = torch.ones(T, T, dtype=torch.bool, device=q.device).tril()
-    scores = (q @ k.transpose(-1, -2)) * scale
-    scores = scores.masked_fill(~allowed, float("-inf"))
-    weights = torch.softmax(scores, dim=-1, dtype=torch.float32).to(q.dtype)
-    return fast_dropout(weights, p) @ v
-
-
+@register_defog_model
 class DropSpanDecisionTransformer(DecisionTransformer):
     """Decision Transformer whose state and return-to-go tokens carry a drop-span embedding.
 
@@ -251,53 +194,7 @@ class DropSpanDecisionTransformer(DecisionTransformer):
         return return_to_go / self.rtg_scale
 
     def _check_inputs(self, observation, action, return_to_go, drop_span, timestep, mask):
-        if observation.ndim < 2:
-            raise ValueError(
-                "observation must be [*batch, K, state_dim] (a context of K steps), got shape "
-                f"{tuple(observation.shape)}."
-            )
-        lead = observation.shape[:-1]
-        expected = {
-            "observation": (observation, self.state_dim),
-            "action": (action, self.action_dim),
-            "return_to_go": (return_to_go, 1),
-        }
-        for name, (value, last) in expected.items():
-            if value.shape[:-1] != lead or value.shape[-1] != last:
-                raise ValueError(
-                    f"{name} must have shape {(*lead, last)} ([*batch, K, {last}]), got "
-                    f"{tuple(value.shape)} (observation is {tuple(observation.shape)})."
-                )
-        for name, value in (("drop_span", drop_span), ("timestep", timestep)):
-            if value is None:
-                continue
-            if value.dtype.is_floating_point or value.dtype == torch.bool or value.is_complex():
-                raise TypeError(f"{name} must be an integer tensor, got dtype {value.dtype}.")
-            if value.shape != (*lead, 1):
-                raise ValueError(
-                    f"{name} must have shape {(*lead, 1)} ([*batch, K, 1]), got "
-                    f"{tuple(value.shape)} (observation is {tuple(observation.shape)})."
-                )
-            # a value check reads the device: on CPU always (free), elsewhere in eval mode only
-            # (training spans come from the sampler); never inside a compiled graph
-            if value.numel() and (value.device.type == "cpu" or not self.training) and not _compiling():
-                if bool(value.min() < 0):
-                    raise ValueError(f"{name} must be >= 0, got min {int(value.min())}.")
-        if mask is not None and mask.shape != lead:
-            raise ValueError(
-                f"mask must have shape {tuple(lead)} ([*batch, K]), got {tuple(mask.shape)}."
-            )
-        if 3 * lead[-1] > self.n_positions:
-            raise ValueError(
-                f"context length K={lead[-1]} needs 3*K={3 * lead[-1]} positions, more than the "
-                f"model's n_positions={self.n_positions}."
-            )
-        if self.embed_timestep is not None and timestep is None:
-            raise ValueError(
-                "this model has a timestep embedding (max_timestep set): pass timestep."
-            )
-        if self.implicit and drop_span is None:
-            raise ValueError("implicit=True needs drop_span to shift the timestep embedding.")
+        check_inputs(self, observation, action, return_to_go, drop_span, timestep, mask)
 
     def tokens(
         self,
@@ -369,62 +266,7 @@ class DropSpanDecisionTransformer(DecisionTransformer):
         ``query[b]`` of each sequence only; the last block then computes that token's query,
         attention and MLP alone (keys and values of all tokens are still needed).
         """
-        gpt = self.transformer
-        B, T, h = x.shape
-        device_type = x.device.type
-        dtype = torch.get_autocast_dtype(device_type) if torch.is_autocast_enabled(device_type) else x.dtype
-        with torch.autocast(device_type, enabled=False):
-            x = x.to(dtype)
-
-            def cast(t):
-                return t if t.dtype == dtype else t.to(dtype)
-
-            def linear(inp, conv):  # HF's Conv1D: weight [in, out]
-                out = torch.addmm(cast(conv.bias), inp.reshape(-1, inp.shape[-1]), cast(conv.weight))
-                return out.view(*inp.shape[:-1], out.shape[-1])
-
-            def norm(inp, ln):
-                return F.layer_norm(inp, ln.normalized_shape, cast(ln.weight), cast(ln.bias), ln.eps)
-
-            def block(x_q, x, blk, allowed):
-                """One GPT-2 block for the tokens ``x_q`` (all of ``x``, or one per sequence)
-                attending to every token of ``x``."""
-                attn, hx = blk.attn, norm(x, blk.ln_1)
-                if x_q is x:
-                    q, k, v = linear(hx, attn.c_attn).split(h, dim=-1)
-                else:  # keys and values of all tokens, the query of the selected ones only
-                    w, bias = cast(attn.c_attn.weight), cast(attn.c_attn.bias)
-                    k, v = torch.addmm(bias[h:], hx.reshape(-1, h), w[:, h:]).view(B, T, 2 * h).split(h, dim=-1)
-                    q = torch.addmm(bias[:h], norm(x_q, blk.ln_1).reshape(-1, h), w[:, :h]).view(x_q.shape)
-                q, k, v = (t.view(B, t.shape[1], -1, attn.head_dim).transpose(1, 2) for t in (q, k, v))
-                y = _attention(q, k, v, allowed, attn.attn_dropout, attn.scaling)
-                y = y.transpose(1, 2).reshape(x_q.shape)
-                x_q = x_q + _dropout(linear(y, attn.c_proj), attn.resid_dropout)
-                mlp = blk.mlp
-                m = mlp.act(linear(norm(x_q, blk.ln_2), mlp.c_fc))
-                return x_q + _dropout(linear(m, mlp.c_proj), mlp.dropout)
-
-            x = _dropout(x + cast(gpt.wpe.weight[:T]), gpt.drop)
-            allowed = None
-            if token_mask is not None:
-                # causal & valid key; a token always sees itself, so masked (e.g. left-padded)
-                # queries stay finite and cannot turn the values of later layers into NaN
-                eye = torch.eye(T, dtype=torch.bool, device=x.device)
-                causal = torch.ones(T, T, dtype=torch.bool, device=x.device).tril()
-                allowed = (causal & (token_mask.bool().unsqueeze(-2) | eye)).unsqueeze(1)
-            blocks = list(gpt.h)
-            for blk in blocks if query is None else blocks[:-1]:
-                x = block(x, x, blk, allowed)
-            if query is None:
-                return norm(x, gpt.ln_f)
-            # the last block for one token per sequence: its row of the attention mask
-            rows = torch.arange(B, device=x.device)
-            if allowed is None:
-                q_allowed = torch.arange(T, device=x.device).unsqueeze(0) <= query.unsqueeze(1)
-            else:
-                q_allowed = allowed[rows, 0, query]
-            x_q = block(x[rows, query].unsqueeze(1), x, blocks[-1], q_allowed.view(B, 1, 1, T))
-            return norm(x_q.squeeze(1), gpt.ln_f)
+        return gpt2_trunk(self.transformer, x, token_mask, query)
 
     def forward(
         self,
@@ -439,69 +281,3 @@ class DropSpanDecisionTransformer(DecisionTransformer):
         return self.tokens(observation, action, return_to_go, drop_span, timestep, mask)[
             ..., 1, :
         ]
-
-
-_NEW_PREFIXES = ("embed_drop_span.", "embed_timestep.")
-_NEW_BUFFERS = ("obs_loc", "obs_scale", "rtg_scale")
-
-
-def load_vanilla_dt_state_dict(
-    module: nn.Module,
-    state_dict: Mapping[str, torch.Tensor],
-    *,
-    zero_new: bool = True,
-    vanilla_normalization: bool = True,
-) -> list[str]:
-    """Loads a vanilla TorchRL DT (or ``DTActor`` / ``OnlineDTActor``) state dict into a DeFog one.
-
-    Every key of ``state_dict`` must exist in ``module`` (a mismatch raises, naming the keys);
-    keys of ``module`` it lacks must be DeFog's new parts (drop-span / timestep embeddings,
-    normalisation buffers, auxiliary heads). With ``zero_new=True`` the new embedding tables are
-    zeroed, and with ``vanilla_normalization=True`` (default) the normalisation buffers are set
-    to what a vanilla TorchRL DT does (none: ``obs_loc=0``, ``obs_scale=1``, ``rtg_scale=1``,
-    whatever the module was built with), so the loaded model reproduces the vanilla model's
-    outputs exactly; the new tables' gradients are not zero, so finetuning (e.g.
-    :func:`freeze_trunk`) learns them. Pass ``vanilla_normalization=False`` to keep the
-    module's own normalisation (for a vanilla model trained on normalised inputs).
-
-    Returns:
-        the names of ``module``'s entries that were not in ``state_dict``.
-
-    Examples:
-        >>> from torchrl.modules import DTActor
-        >>> from torchrl_defog.modules import DeFogActor, load_vanilla_dt_state_dict
-        >>> cfg = DTActor.default_config()
-        >>> cfg.n_embd, cfg.n_layer, cfg.n_inner = 32, 1, 64
-        >>> vanilla = DTActor(4, 2, transformer_config=cfg)
-        >>> defog = DeFogActor(4, 2, transformer_config=cfg)
-        >>> sorted(load_vanilla_dt_state_dict(defog, vanilla.state_dict()))[:2]
-        ['transformer.embed_drop_span.weight', 'transformer.obs_loc']
-    """
-    result = module.load_state_dict(state_dict, strict=False)
-    if result.unexpected_keys:
-        raise KeyError(
-            f"state_dict has keys the DeFog module lacks: {sorted(result.unexpected_keys)}."
-        )
-    allowed = [
-        k
-        for k in result.missing_keys
-        if k.rsplit(".", 1)[-1] in _NEW_BUFFERS
-        or any(p in k for p in _NEW_PREFIXES)
-        or ".aux_" in f".{k}"
-    ]
-    others = sorted(set(result.missing_keys) - set(allowed))
-    if others:
-        raise KeyError(f"state_dict misses trunk entries of the DeFog module: {others}.")
-    with torch.no_grad():
-        for mod in module.modules():
-            if not isinstance(mod, DropSpanDecisionTransformer):
-                continue
-            if zero_new:
-                for emb in (mod.embed_drop_span, mod.embed_timestep):
-                    if emb is not None:
-                        emb.weight.zero_()
-            if vanilla_normalization:
-                for name, value in (("obs_loc", 0.0), ("obs_scale", 1.0), ("rtg_scale", 1.0)):
-                    if name not in state_dict and not any(k.endswith("." + name) for k in state_dict):
-                        getattr(mod, name).fill_(value)
-    return list(result.missing_keys)
