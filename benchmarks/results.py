@@ -74,9 +74,9 @@ def run_config(setting: str, seed: int, run: str, out: Path, budget: str, td3bc_
     if run == "defog":
         return cfg
     if run == "dt":
-        return cfg.replace(method="dt")
+        return _as_method(cfg, "dt")
     if run in ("td3bc", "td3bc_masked"):
-        return cfg.replace(method=run, steps=td3bc_steps)
+        return _as_method(cfg, run).replace(steps=td3bc_steps)
     if run == "markov":
         return cfg.replace(markov_drop=MARKOV)
     if run in ("ft_drop_span", "ft_action_head"):
@@ -85,6 +85,21 @@ def run_config(setting: str, seed: int, run: str, out: Path, budget: str, td3bc_
     if run == "schedule":
         return cfg.replace(drop_rate_start=0.0)
     raise ValueError(f"unknown run {run!r}; known: {MAIN_RUNS + ABLATION_RUNS}")
+
+
+_NOTED = set()
+
+
+def _as_method(cfg, method: str):
+    """``cfg`` for ``method``: grid overrides the method does not read are put back to the
+    preset's values, and said once per method (a single run would refuse them)."""
+    from torchrl_defog.trainers.algorithms import for_method
+
+    out, dropped = for_method(cfg, method)
+    if dropped and method not in _NOTED:
+        _NOTED.add(method)
+        print(f"note: {method} does not read {', '.join(dropped)}: the preset's values stay for its runs")
+    return out
 
 
 def run_dir(out: Path, setting: str, seed: int, run: str) -> Path:

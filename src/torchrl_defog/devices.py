@@ -6,6 +6,11 @@ optimiser state and loss reductions) or ``"auto"`` (the fastest one that passes 
 on that device: bf16 on CUDA with bf16 support and on CPUs with AMX-BF16, where it measured
 faster at every model size from the small presets' 64-wide model to the paper's, fp32
 otherwise; see BENCHMARKS.md for the measurements behind the rule).
+
+An explicit ``"bf16"`` on a CPU without fast bf16 matmuls (no ``amx_bf16`` / ``avx512_bf16``
+flag) is refused: there a bf16 matmul runs in ATen's reference kernel, and a training step
+measured 13x slower than fp32 (:data:`SLOW_BF16_NOTE`). ``allow_slow=True`` (CLI
+``--allow-slow-precision``) runs it anyway.
 """
 from __future__ import annotations
 
@@ -15,7 +20,16 @@ import torch
 
 from ._validation import PRECISIONS, check_device_name, check_precision
 
-__all__ = ["DEVICES", "PRECISIONS", "resolve_device", "resolve_precision", "autocast", "cpu_has_amx_bf16"]
+__all__ = ["DEVICES", "PRECISIONS", "resolve_device", "resolve_precision", "autocast", "cpu_has_amx_bf16",
+           "cpu_has_fast_bf16", "check_precision_speed", "SlowPrecisionError"]
+
+#: What a bf16 step costs on a CPU without fast bf16 matmuls (measured, BENCHMARKS.md).
+SLOW_BF16_NOTE = ("a DeFog training step at 128/3/1, batch 64 measured 3446 ms in bf16 against 260 ms in fp32 "
+                  "(13x slower) on an AMD EPYC with AVX2 only")
+
+
+class SlowPrecisionError(ValueError):
+    """A precision the device has no fast kernels for, requested explicitly."""
 
 DEVICES = ("auto", "cpu", "cuda", "cuda:N", "mps")
 
@@ -40,22 +54,59 @@ def resolve_device(name: str = "auto") -> torch.device:
 
 def cpu_has_amx_bf16() -> bool:
     """Whether this CPU has AMX-BF16 (oneDNN then runs bf16 matmuls several times faster)."""
+    return "amx_bf16" in _cpu_flags()
+
+
+def _cpu_flags() -> set:
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:
                 if line.startswith("flags"):
-                    return "amx_bf16" in line.split()
+                    return set(line.split(":", 1)[1].split())
     except OSError:
         pass
-    return False
+    return set()
 
 
-def resolve_precision(precision: str, device: torch.device) -> str:
-    """``"fp32"`` or ``"bf16"`` for ``precision`` on ``device`` (``"auto"``: see the module doc)."""
+def _cpu_model() -> str:
+    import platform
+
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "this CPU"
+
+
+def cpu_has_fast_bf16() -> bool:
+    """Whether oneDNN has fast bf16 matmul kernels on this CPU (AMX-BF16 or AVX512-BF16)."""
+    flags = _cpu_flags()
+    return bool({"amx_bf16", "avx512_bf16"} & flags)
+
+
+def check_precision_speed(precision: str, device: torch.device, *, allow_slow: bool = False) -> None:
+    """Refuse ``precision="bf16"`` on a CPU without fast bf16 matmuls (one line naming the CPU
+    feature and the measured slowdown) unless ``allow_slow``."""
+    if precision == "bf16" and torch.device(device).type == "cpu" and not allow_slow and not cpu_has_fast_bf16():
+        raise SlowPrecisionError(
+            f"precision 'bf16' on {_cpu_model()}: no amx_bf16 or avx512_bf16 CPU flag, so bf16 matmuls run in "
+            f"ATen's reference kernel ({SLOW_BF16_NOTE}); use precision fp32 or auto, or pass "
+            "allow_slow_precision=True (CLI: --allow-slow-precision) to run it anyway"
+        )
+
+
+def resolve_precision(precision: str, device: torch.device, *, allow_slow: bool = False) -> str:
+    """``"fp32"`` or ``"bf16"`` for ``precision`` on ``device`` (``"auto"``: see the module doc).
+    An explicit ``"bf16"`` the device has no fast kernels for raises :class:`SlowPrecisionError`
+    unless ``allow_slow``."""
     check_precision(precision)
     if precision != "auto":
         if precision == "bf16" and device.type == "cuda" and not torch.cuda.is_bf16_supported():
             raise ValueError(f"precision 'bf16' requested but {device} does not support bfloat16")
+        check_precision_speed(precision, device, allow_slow=allow_slow)
         return precision
     if device.type == "cuda":
         return "bf16" if torch.cuda.is_bf16_supported() else "fp32"

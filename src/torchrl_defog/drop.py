@@ -32,10 +32,16 @@ __all__ = [
     "check_rate",
     "last_kept_index",
     "drop_spans",
+    "arrival_spans",
     "counter_uniform",
     "ConstantDropRate",
     "LinearDropRate",
     "as_drop_schedule",
+    "drop_schedule",
+    "drop_process_to_state",
+    "drop_process_from_state",
+    "drop_schedule_to_state",
+    "drop_schedule_from_state",
 ]
 
 
@@ -251,6 +257,64 @@ def drop_spans(dropped: torch.Tensor, traj_start: Optional[torch.Tensor] = None)
     return torch.arange(last.shape[0], device=last.device) - last
 
 
+# -- late frames as drop spans -------------------------------------------------------------
+def arrival_spans(
+    delay: torch.Tensor,
+    traj_start: Optional[torch.Tensor] = None,
+    dropped: Optional[torch.Tensor] = None,
+) -> torch.Tensor:
+    """Age of the newest arrived frame at every step of a flat sequence of trajectories.
+
+    A frame ``j`` sent with delay ``d_j`` arrives at step ``j + d_j`` (a lost frame never
+    arrives). At step ``i`` an agent holds the newest frame that has arrived by then,
+    ``j*(i) = max{j <= i : j + d_j <= i}``, and sees it with age ``i - j*(i)``: to DeFog that age
+    is the drop span (a frame delivered ``a`` steps late is a span of ``a``; a lost frame is a
+    span that keeps growing). The first frame of every trajectory is delivered on time. With all
+    delays 0 this is exactly :func:`drop_spans`.
+
+    Args:
+        delay (int64 ``[N]``): delay of each frame, ``>= 0``.
+        traj_start (bool ``[N]``, optional): first step of each trajectory (its frame arrives at
+            once, whatever its delay). Defaults to index 0 only.
+        dropped (bool ``[N]``, optional): frames that never arrive (trajectory starts excepted).
+
+    Returns:
+        int64 ``[N]``: the span at each step; the state and return-to-go an agent sees at step
+        ``i`` are the ones stored at ``i - span[i]``.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_defog.drop import arrival_spans
+        >>> # frame 1 is 2 steps late (arrives at 3), frame 2 on time, frame 4 lost
+        >>> arrival_spans(torch.tensor([0, 2, 0, 0, 0, 0]), dropped=torch.tensor([0, 0, 0, 0, 1, 0]).bool())
+        tensor([0, 1, 0, 0, 1, 0])
+    """
+    delay = torch.as_tensor(delay, dtype=torch.long)
+    if delay.ndim != 1:
+        raise ValueError(f"delay must be [N], got shape {tuple(delay.shape)}.")
+    n = delay.numel()
+    if n and bool(delay.min() < 0):
+        raise ValueError(f"delay must be >= 0, got min {int(delay.min())}.")
+    idx = torch.arange(n, device=delay.device)
+    if traj_start is None:
+        traj_start = idx == 0
+    traj_start = torch.as_tensor(traj_start, dtype=torch.bool, device=delay.device).reshape(n).clone()
+    if n:
+        traj_start[0] = True
+    arrival = idx + delay.masked_fill(traj_start, 0)
+    if dropped is not None:
+        dropped = torch.as_tensor(dropped, dtype=torch.bool, device=delay.device).reshape(n)
+        arrival = torch.where(dropped & ~traj_start, torch.full_like(arrival, torch.iinfo(torch.long).max), arrival)
+    # newest[i] = max{j <= i : arrival[j] <= i}: frames arriving at step s, scattered at s, then a
+    # running maximum (a trajectory's start frame arrives at its own index, so maxima never cross
+    # from one trajectory into the next)
+    newest = torch.full((n,), -1, dtype=torch.long, device=delay.device)
+    ok = arrival < n
+    newest.scatter_reduce_(0, arrival[ok], idx[ok], reduce="amax")
+    newest = torch.cummax(newest, 0).values
+    return idx - newest
+
+
 # -- counter-based uniforms ----------------------------------------------------------------
 _MASK64 = (1 << 64) - 1
 # splitmix64 constants (unsigned); the tensor path uses their int64 two's-complement form
@@ -351,3 +415,55 @@ def as_drop_schedule(schedule: Union[None, float, DropProcess, ConstantDropRate,
     if callable(schedule):
         return schedule
     return ConstantDropRate(BernoulliDrop(check_rate(schedule, "drop_rate")))
+
+
+def drop_schedule(drop_rate=None, process: Optional[DropProcess] = None):
+    """A schedule from the ``drop_rate=`` / ``process=`` pair that the sampler accepts: a rate, a
+    process or a schedule as ``drop_rate``, or a process as ``process`` (at most one of them;
+    neither: rate 0)."""
+    if process is not None and drop_rate is not None:
+        raise ValueError(
+            f"give drop_rate or process, not both (got drop_rate={drop_rate!r}, process={process!r})"
+        )
+    if process is not None:
+        return ConstantDropRate(as_drop_process(process=process))
+    return as_drop_schedule(0.0 if drop_rate is None else drop_rate)
+
+
+# -- processes and schedules as plain data (checkpoints) ----------------------------------
+def drop_process_to_state(process) -> Optional[dict]:
+    """A :class:`BernoulliDrop` / :class:`MarkovDrop` as a dict of numbers (``None`` otherwise)."""
+    if isinstance(process, BernoulliDrop):
+        return {"type": "bernoulli", "p": process.p}
+    if isinstance(process, MarkovDrop):
+        return {"type": "markov", "p_keep_to_drop": process.p_keep_to_drop, "p_drop_to_drop": process.p_drop_to_drop}
+    return None
+
+
+def drop_process_from_state(state: Optional[dict]) -> Optional[DropProcess]:
+    """The inverse of :func:`drop_process_to_state`."""
+    if state is None:
+        return None
+    if state["type"] == "bernoulli":
+        return BernoulliDrop(state["p"])
+    return MarkovDrop(state["p_keep_to_drop"], state["p_drop_to_drop"])
+
+
+def drop_schedule_to_state(schedule) -> Optional[dict]:
+    """A :class:`LinearDropRate`, or a :class:`ConstantDropRate` of a saveable process, as a dict
+    of numbers (``None`` otherwise, e.g. for a custom callable)."""
+    if isinstance(schedule, LinearDropRate):
+        return {"type": "linear", "start": schedule.start, "end": schedule.end, "n_updates": schedule.n_updates}
+    if isinstance(schedule, ConstantDropRate):
+        process = drop_process_to_state(schedule.process)
+        return None if process is None else {"type": "constant", "process": process}
+    return None
+
+
+def drop_schedule_from_state(state: Optional[dict]):
+    """The inverse of :func:`drop_schedule_to_state`."""
+    if state is None:
+        return None
+    if state["type"] == "linear":
+        return LinearDropRate(state["start"], state["end"], state["n_updates"])
+    return ConstantDropRate(drop_process_from_state(state["process"]))

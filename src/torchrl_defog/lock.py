@@ -215,7 +215,7 @@ def locked_run(fn):
     def wrapper(*args, **kwargs):
         if int(os.environ.get("RANK", "0") or 0) != 0:
             return fn(*args, **kwargs)
-        from .trainers.checkpoint import remove_temp_files
+        from .io import remove_temp_files
 
         try:
             out_dir = sig.bind(*args, **kwargs).arguments.get("out_dir")

@@ -123,7 +123,8 @@ def test_td3bc_honours_device_precision_and_compile(tiny_dataset_root, tmp_path,
     from torchrl_defog.trainers.trainer import _all_modules
 
     monkeypatch.setattr(recipe.OfflineTrainer, "_compile_modules", lambda self: None)  # no inductor run here
-    cfg = _td3(tiny_dataset_root, device=str(device), precision="bf16", compile=True, steps=2)
+    cfg = _td3(tiny_dataset_root, device=str(device), precision="bf16", allow_slow_precision=True, compile=True,
+               steps=2)
     out = train_run(cfg, tmp_path / "run", progress=False)
     tr = trainers[-1]
     assert tr.device == device and tr.precision == "bf16" and tr.compile

@@ -45,7 +45,8 @@ def build(precision="fp32", device="cpu", compile=False, data=None, hidden=32, s
     rb = make_defog_buffer(synthetic() if data is None else data, context_len=K, batch_size=16, drop_rate=0.5,
                            update_interval=20, seed=0, device=device)
     trainer = OfflineTrainer(loss, rb, make_optimizer(loss, lr=1e-3, weight_decay=1e-3), total_steps=steps,
-                             grad_clip=0.25, progress=False, device=device, precision=precision, compile=compile)
+                             grad_clip=0.25, progress=False, device=device, precision=precision, compile=compile,
+                             allow_slow_precision=True)  # parity, not speed: runs on every CPU
     return trainer, net, policy
 
 
@@ -204,7 +205,7 @@ def test_resolve_device_and_precision():
         with pytest.raises(ValueError, match="CUDA is not available"):
             resolve_device("cuda:0")
     cpu = torch.device("cpu")
-    assert resolve_precision("fp32", cpu) == "fp32" and resolve_precision("bf16", cpu) == "bf16"
+    assert resolve_precision("fp32", cpu) == "fp32" and resolve_precision("bf16", cpu, allow_slow=True) == "bf16"
     from torchrl_defog.devices import cpu_has_amx_bf16
 
     assert resolve_precision("auto", cpu) == ("bf16" if cpu_has_amx_bf16() else "fp32")
@@ -219,7 +220,7 @@ def test_train_run_on_the_device_and_evaluate_on_cpu(device, tiny_dataset_root, 
     from torchrl_defog.trainers.recipe import load_agent, train_run
 
     cfg = get_preset("tiny", dataset_root=str(tiny_dataset_root), device=str(device), precision="bf16",
-                     steps=6, finetune_steps=4, logger="none")
+                     allow_slow_precision=True, steps=6, finetune_steps=4, logger="none")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         out = train_run(cfg, tmp_path / "run", progress=False)
@@ -235,3 +236,40 @@ def test_train_run_on_the_device_and_evaluate_on_cpu(device, tiny_dataset_root, 
                                 progress=False)
     if device.type == "cpu":
         assert [e["return"] for e in again.episodes] == [e["return"] for e in sweep.episodes]
+
+
+@pytest.mark.parametrize("fast", [False, True])
+def test_explicit_bf16_on_a_cpu_without_fast_bf16_is_refused(fast, monkeypatch, tiny_dataset_root, tmp_path, capsys):
+    """The capability probe is faked both ways: refused (one line: CPU feature, measured
+    slowdown, the override) without amx_bf16 / avx512_bf16, accepted with them; auto unchanged."""
+    from torchrl_defog import devices
+    from torchrl_defog.cli import main
+    from torchrl_defog.configs import get_preset
+    from torchrl_defog.trainers.recipe import train_run
+
+    monkeypatch.setattr(devices, "_cpu_flags", lambda: {"avx2", "amx_bf16"} if fast else {"avx2", "fma"})
+    cpu = torch.device("cpu")
+    assert devices.cpu_has_fast_bf16() is fast and devices.cpu_has_amx_bf16() is fast
+    assert resolve_precision("auto", cpu) == ("bf16" if fast else "fp32")
+    if fast:
+        assert resolve_precision("bf16", cpu) == "bf16"
+        return
+    msg = r"precision 'bf16' on .*: no amx_bf16 or avx512_bf16 CPU flag.*13x slower.*--allow-slow-precision"
+    with pytest.raises(devices.SlowPrecisionError, match=msg):
+        resolve_precision("bf16", cpu)
+    assert resolve_precision("bf16", cpu, allow_slow=True) == "bf16"
+    # the Python API: the trainer and train_run
+    with pytest.raises(ValueError, match=msg):
+        build("bf16", "cpu", steps=1)[0].__class__(None, None, None, total_steps=1, precision="bf16")
+    cfg = get_preset("tiny", dataset_root=str(tiny_dataset_root), precision="bf16", steps=1, finetune_steps=0,
+                     logger="none", device="cpu")
+    with pytest.raises(ValueError, match=msg):
+        train_run(cfg, tmp_path / "r", progress=False)
+    assert not (tmp_path / "r" / "checkpoint.pt").exists()
+    # the CLI: one line, exit 2; with the override it trains
+    args = ["train", "--preset", "tiny", "--dataset-root", str(tiny_dataset_root), "--logger", "none",
+            "--steps", "1", "--finetune-steps", "0", "--device", "cpu", "--precision", "bf16", "--no-progress"]
+    assert main(args + ["--out", str(tmp_path / "c1")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no amx_bf16 or avx512_bf16" in err[0]
+    assert main(args + ["--out", str(tmp_path / "c2"), "--allow-slow-precision"]) == 0

@@ -171,6 +171,9 @@ class RunConfig:
     precision: str = "auto"
     """``fp32``, ``bf16`` (autocast, fp32 master weights and loss reductions) or ``auto`` (the
     faster one that passes the parity tests on the device, see :mod:`torchrl_defog.devices`)."""
+    allow_slow_precision: bool = False
+    """Run an explicit ``precision="bf16"`` even on a CPU without fast bf16 matmuls (refused
+    otherwise: 13x slower measured, see :mod:`torchrl_defog.devices`)."""
     compile: bool = False
     """``torch.compile`` the actor network (falls back to eager, with a warning, if it fails)."""
 

@@ -2,7 +2,8 @@
 
 - :func:`make_defog_buffer` builds a TorchRL replay buffer of frame-dropped context windows
   from a flat TED dataset; it combines :class:`FrameDropSampler` (windows, drop mask, spans)
-  with :class:`FrameDropStorage` (reads dropped frames at the last delivered index);
+  with :class:`FrameDropStorage` (reads dropped frames at the last delivered index), which
+  share a :class:`DropState` (the mask the sampler draws and the storage reads);
   :func:`make_transition_buffer` serves ``[B]`` agent-view transitions for transition losses.
 - :class:`TrajectoryIndex` / :func:`add_trajectory_keys`: trajectory boundaries, ``timestep``
   and ``return_to_go`` of flat datasets.
@@ -13,6 +14,7 @@ from __future__ import annotations
 import importlib
 
 from .buffer import make_defog_buffer, make_transition_buffer
+from .mask import DropState
 from .sampler import MASK_KEY, FrameDropSampler
 from .storage import PLACEHOLDERS, FrameDropStorage, FrameDropWindow
 from .trajectories import DONE_KEYS, TrajectoryIndex, add_trajectory_keys
@@ -32,6 +34,7 @@ __all__ = [
     "FrameDropSampler",
     "FrameDropStorage",
     "FrameDropWindow",
+    "DropState",
     "TrajectoryIndex",
     "add_trajectory_keys",
     "MASK_KEY",

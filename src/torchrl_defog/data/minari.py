@@ -216,7 +216,7 @@ def check_env_compatible(info: DatasetInfo, env) -> None:
     import gymnasium as gym
 
     if isinstance(env, str):
-        from torchrl_defog.datasets.registry import ENVS
+        from ..envs.registry import ENVS
 
         env_id = ENVS[env.lower()].env_id if env.lower() in ENVS else env
         env = gym.make(env_id, disable_env_checker=True)

@@ -11,15 +11,15 @@ from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.data.replay_buffers.storages import Storage, TensorStorage
 
 from ..drop import (
-    BernoulliDrop,
-    ConstantDropRate,
     DropProcess,
-    LinearDropRate,
-    MarkovDrop,
-    as_drop_schedule,
-    drop_spans,
+    drop_process_from_state,
+    drop_process_to_state,
+    drop_schedule,
+    drop_schedule_from_state,
+    drop_schedule_to_state,
 )
-from .storage import FrameDropStorage, FrameDropWindow
+from .mask import DropState, FrameDropWindow, delay_distribution
+from .storage import FrameDropStorage
 from .trajectories import DONE_KEYS, TrajectoryIndex
 
 __all__ = ["FrameDropSampler", "MASK_KEY"]
@@ -42,7 +42,8 @@ class FrameDropSampler(Sampler):
     timesteps and targets stay true.
 
     How the pieces fit. This sampler does all of the index arithmetic: it picks windows, keeps
-    the mask and spans as ``[N]`` tensors, and for each batch returns the true flat indices
+    the mask and spans as ``[N]`` tensors (in its :class:`~torchrl_defog.data.DropState`,
+    ``sampler.drop_state``, which the storage reads), and for each batch returns the true flat indices
     ``[B, K]`` (padded steps repeat the window's last step, so any storage can be read there)
     with an info dict holding the validity mask (``mask_key``, bool ``[B, K]``) and
     ``"drop_span"`` (int64 ``[B, K, 1]``, 0 at padding). A TorchRL buffer writes the info into the
@@ -155,15 +156,9 @@ class FrameDropSampler(Sampler):
         max_delay: int = 0,
         delay_probs: Optional[Sequence[float]] = None,
     ):
-        if isinstance(max_delay, bool) or int(max_delay) != max_delay or max_delay < 0:
-            raise ValueError(f"max_delay must be an integer >= 0, got {max_delay!r}")
-        self.max_delay = int(max_delay)
-        probs = torch.ones(self.max_delay + 1) if delay_probs is None else torch.as_tensor(delay_probs, dtype=torch.float32)
-        if probs.shape != (self.max_delay + 1,) or bool((probs < 0).any()) or not float(probs.sum()) > 0:
-            raise ValueError(f"delay_probs must be {self.max_delay + 1} non-negative numbers (delays 0..{self.max_delay}), "
-                             f"got {delay_probs!r}")
-        self.delay_probs = probs / probs.sum()
-        self._delay: Optional[torch.Tensor] = None
+        self.max_delay, self.delay_probs = delay_distribution(max_delay, delay_probs)
+        #: the mask, spans, delays, boundaries and noise seed: updated here (in place), read by the storage
+        self.drop_state = DropState(mask_key)
         if isinstance(context_len, bool) or not isinstance(context_len, int) or context_len < 1:
             raise ValueError(f"context_len must be an integer >= 1, got {context_len!r}")
         if transitions and context_len != 1:
@@ -175,19 +170,14 @@ class FrameDropSampler(Sampler):
         self.length_weighted = bool(length_weighted)
         self.traj_key = traj_key
         self.end_keys = tuple(end_keys)
-        self.mask_key = mask_key
         self.set_update_interval(None if fixed_mask else update_interval)
-        self._schedule = _make_schedule(drop_rate, process)
+        self._schedule = drop_schedule(drop_rate, process)
         if seed is None:
             seed = int(torch.randint(0, 2**62, ()).item())
         self.seed = int(seed)
         self.device = torch.device("cpu" if device is None else device)
         self.generator = torch.Generator(device=self.device).manual_seed(self.seed)
-        self._traj: Optional[TrajectoryIndex] = None
-        self._dropped: Optional[torch.Tensor] = None
-        self._span: Optional[torch.Tensor] = None
         self._process: Optional[DropProcess] = None
-        self._noise_seed = 0
         self._num_draws = 0  # masks drawn so far
         self._schedule_step = 0  # draws since the schedule was (re)set
         self._since_draw = 0  # batches sampled since the last draw
@@ -230,7 +220,7 @@ class FrameDropSampler(Sampler):
 
         A schedule restarts from its first value. The mask is re-drawn on the next sample.
         """
-        self._schedule = _make_schedule(drop_rate, process)
+        self._schedule = drop_schedule(drop_rate, process)
         self._schedule_step = 0
         self.request_redraw()
 
@@ -245,18 +235,32 @@ class FrameDropSampler(Sampler):
         return self._process
 
     @property
+    def mask_key(self) -> NestedKey:
+        """Where the validity mask goes."""
+        return self.drop_state.mask_key
+
+    @mask_key.setter
+    def mask_key(self, mask_key: NestedKey) -> None:
+        self.drop_state.mask_key = mask_key
+
+    @property
     def drop_mask(self) -> Optional[torch.Tensor]:
         """bool ``[N]``: True where a transition is dropped under the current mask."""
-        return self._dropped
+        return self.drop_state.dropped
 
     @property
     def drop_span(self) -> Optional[torch.Tensor]:
         """int64 ``[N]``: the drop span of every transition under the current mask."""
-        return self._span
+        return self.drop_state.span
+
+    @property
+    def _delay(self) -> Optional[torch.Tensor]:
+        """int64 ``[N]``: the train-time frame delays drawn with the mask (``max_delay > 0``)."""
+        return self.drop_state.delay
 
     @property
     def trajectories(self) -> Optional[TrajectoryIndex]:
-        return self._traj
+        return self.drop_state.trajectories
 
     @property
     def num_draws(self) -> int:
@@ -271,14 +275,14 @@ class FrameDropSampler(Sampler):
     @property
     def noise_seed(self) -> int:
         """Seed of the placeholder noise of the current mask (drawn with it)."""
-        return self._noise_seed
+        return self.drop_state.noise_seed
 
     # -- sampling ------------------------------------------------------------------------
     def prepare(self, storage: Storage) -> TrajectoryIndex:
         """Compute (once) the trajectory boundaries of ``storage`` and check ``context_len``."""
         n = len(storage)
-        if self._traj is not None and self._traj.num_transitions == n:
-            return self._traj
+        if self.trajectories is not None and self.trajectories.num_transitions == n:
+            return self.trajectories
         data = _stored_data(storage)
         if n == 0:
             raise RuntimeError("FrameDropSampler cannot sample from an empty storage")
@@ -288,65 +292,28 @@ class FrameDropSampler(Sampler):
                 f"context_len={self.context_len} is longer than every trajectory of the data "
                 f"(longest: {traj.max_length} steps over {traj.num_trajectories} trajectories)"
             )
-        self._traj = traj
-        if self._dropped is not None and self._dropped.numel() != n:
-            if self._span is None:  # a loaded mask that does not fit this storage
-                raise ValueError(
-                    f"the loaded drop mask covers {self._dropped.numel()} transitions but the "
-                    f"storage holds {n}: it was saved with another dataset"
-                )
-            self._dropped = self._span = None  # the data changed: draw a new mask
-        if self._dropped is not None:
-            self._span = self._spans(self._dropped, traj.traj_start)
+        self.drop_state.attach(traj)
         return traj
 
     def set_drop_mask(self, dropped: torch.Tensor) -> None:
         """Use a given mask (bool ``[N]``) until the next re-draw; trajectory starts stay kept."""
-        if self._traj is None:
+        if self.trajectories is None:
             raise RuntimeError("call prepare(storage) (or sample once) before set_drop_mask()")
-        dropped = torch.as_tensor(dropped).to(self.device)
-        if dropped.dtype != torch.bool or dropped.shape != self._traj.traj_start.shape:
-            raise ValueError(
-                f"drop mask must be a bool tensor of shape {tuple(self._traj.traj_start.shape)}, "
-                f"got {dropped.dtype} {tuple(dropped.shape)}"
-            )
-        self._dropped = dropped & ~self._traj.traj_start
-        self._span = self._spans(self._dropped, self._traj.traj_start)
-
-    def _spans(self, dropped: torch.Tensor, traj_start: torch.Tensor) -> torch.Tensor:
-        """Drop spans, or with ``max_delay`` the age of the newest arrived frame (each kept
-        frame ``j`` arrives ``delay[j]`` steps late: :func:`~torchrl_defog.deploy.arrival_spans`),
-        so a dropped step and a late frame share one span and the model reads the state and
-        return-to-go ``span`` steps back."""
-        if self._delay is None or self._delay.numel() != dropped.numel():
-            return drop_spans(dropped, traj_start)
-        from ..deploy.delay import arrival_spans
-
-        return arrival_spans(self._delay, traj_start, dropped)
+        self.drop_state.set_mask(torch.as_tensor(dropped).to(self.device))
 
     def _needs_draw(self) -> bool:
         return (
-            self._dropped is None
+            self.drop_state.dropped is None
             or self._force_redraw
             or (self.update_interval is not None and self._since_draw >= self.update_interval)
         )
 
     def draw_mask(self) -> None:
         """Draw a new drop mask now (the update counter restarts); needs :meth:`prepare` first."""
-        if self._traj is None:
+        if self.trajectories is None:
             raise RuntimeError("call prepare(storage) (or sample once) before draw_mask()")
         process = self._schedule(self._schedule_step)
-        if not isinstance(process, DropProcess):
-            raise TypeError(
-                f"the drop-rate schedule must return a DropProcess, got {type(process).__name__}"
-            )
-        traj_start = self._traj.traj_start
-        self._dropped = process.sample_mask(traj_start, self.generator)
-        self._noise_seed = int(torch.randint(0, 2**62, (), generator=self.generator, device=self.device))
-        if self.max_delay > 0:  # drawn after the mask: runs without delays are unchanged
-            self._delay = torch.multinomial(self.delay_probs.to(self.device), traj_start.numel(), replacement=True,
-                                            generator=self.generator)
-        self._span = self._spans(self._dropped, traj_start)
+        self.drop_state.draw(process, self.generator, self.device, self.delay_probs if self.max_delay > 0 else None)
         self._process = process
         self._num_draws += 1
         self._schedule_step += 1
@@ -359,67 +326,45 @@ class FrameDropSampler(Sampler):
         traj = self.prepare(storage)
         if self._needs_draw():
             self.draw_mask()
-        index, mask = self._windows(traj, int(batch_size))
+        index, mask = traj.windows(self.context_len, int(batch_size), self.generator, self.device, self.length_weighted)
         if self.transitions:  # [B, 1] one-step windows as [B] transitions
             index, mask = index[:, 0], mask[:, 0]
-        span = self._span[index].masked_fill_(~mask, 0)
+        window = self.drop_state.window(index, mask)
         self._since_draw += 1
         self._num_batches += 1
         if isinstance(storage, FrameDropStorage):
-            storage._pending = FrameDropWindow(
-                index=index, read_index=index - span, drop_span=span, mask=mask, sampler=self
-            )
-        return index, {self.mask_key: mask, "drop_span": span.unsqueeze(-1)}
-
-    def _windows(self, traj: TrajectoryIndex, batch_size: int):
-        g, dev = self.generator, self.device
-        if self.length_weighted:
-            end = torch.randint(traj.num_transitions, (batch_size,), generator=g, device=dev)
-        else:
-            which = torch.randint(traj.num_trajectories, (batch_size,), generator=g, device=dev)
-            length = traj.lengths[which]
-            offset = (torch.rand(batch_size, generator=g, device=dev) * length).long()
-            end = traj.starts[which] + torch.minimum(offset, length - 1)
-        end = end.unsqueeze(1)
-        first = torch.maximum(traj.start_of[end], end - (self.context_len - 1))
-        index = first + torch.arange(self.context_len, device=dev)
-        mask = index <= end
-        return torch.minimum(index, end), mask
+            storage._pending = window
+        return index, {self.mask_key: mask, "drop_span": window.drop_span.unsqueeze(-1)}
 
     def window_for(self, index: torch.Tensor) -> Optional[FrameDropWindow]:
         """The frame-drop reading of arbitrary true indices (all treated as valid)."""
-        if self._span is None:
-            return None
-        index = torch.as_tensor(index, dtype=torch.long).to(self._span.device)
-        span = self._span[index]
-        return FrameDropWindow(index=index, read_index=index - span, drop_span=span, mask=None, sampler=self)
+        return self.drop_state.window_for(index)
 
     # -- Sampler contract ----------------------------------------------------------------
     def extend(self, index: torch.Tensor) -> None:
-        self._traj = None  # boundaries are recomputed (and the mask re-drawn) at the next sample
+        self.drop_state.trajectories = None  # recomputed (and the mask re-drawn) at the next sample
 
     def add(self, index: int) -> None:
-        self._traj = None
+        self.drop_state.trajectories = None
 
     def _empty(self):
-        self._traj = None
-        self._dropped = self._span = None
+        self.drop_state.clear()
 
     def state_dict(self) -> dict[str, Any]:
         return {
-            "drop_mask": None if self._dropped is None else self._dropped.clone(),
+            "drop_mask": None if self.drop_mask is None else self.drop_mask.clone(),
             "delay": None if self._delay is None else self._delay.clone(),
             "generator_state": self.generator.get_state(),
             "seed": self.seed,
-            "noise_seed": self._noise_seed,
+            "noise_seed": self.noise_seed,
             "num_draws": self._num_draws,
             "schedule_step": self._schedule_step,
             "since_draw": self._since_draw,
             "num_batches": self._num_batches,
             "force_redraw": self._force_redraw,
             "update_interval": self.update_interval,
-            "process": _process_to_state(self._process),
-            "schedule": _schedule_to_state(self._schedule),
+            "process": drop_process_to_state(self._process),
+            "schedule": drop_schedule_to_state(self._schedule),
         }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
@@ -432,25 +377,15 @@ class FrameDropSampler(Sampler):
                 f"resume on the device the run started on): {err}"
             ) from None
         self.seed = int(state_dict["seed"])
-        mask = state_dict["drop_mask"]
-        delay = state_dict.get("delay")
-        self._delay = None if delay is None else delay.to(self.device)
-        self._dropped = None if mask is None else mask.to(self.device)
-        self._span = None
-        if self._dropped is not None and self._traj is not None:
-            if self._dropped.numel() != self._traj.num_transitions:
-                self._traj = None  # checked against the storage at the next sample
-            else:
-                self._span = self._spans(self._dropped, self._traj.traj_start)
-        self._noise_seed = int(state_dict["noise_seed"])
+        self.drop_state.load(state_dict["drop_mask"], state_dict.get("delay"), state_dict["noise_seed"], self.device)
         self._num_draws = int(state_dict["num_draws"])
         self._schedule_step = int(state_dict["schedule_step"])
         self._since_draw = int(state_dict["since_draw"])
         self._num_batches = int(state_dict["num_batches"])
         self._force_redraw = bool(state_dict["force_redraw"])
         self.update_interval = state_dict["update_interval"]
-        self._process = _process_from_state(state_dict["process"])
-        schedule = _schedule_from_state(state_dict["schedule"])
+        self._process = drop_process_from_state(state_dict["process"])
+        schedule = drop_schedule_from_state(state_dict["schedule"])
         if schedule is not None:  # a custom callable schedule is not saved: keep the current one
             self._schedule = schedule
 
@@ -481,49 +416,3 @@ def _stored_data(storage: Storage):
         data = data[: len(storage)]
     return data
 
-
-def _make_schedule(drop_rate, process):
-    if process is not None and drop_rate is not None:
-        raise ValueError(
-            f"give drop_rate or process, not both (got drop_rate={drop_rate!r}, process={process!r})"
-        )
-    if process is not None:
-        if not isinstance(process, DropProcess):
-            raise TypeError(
-                f"process must be a DropProcess (e.g. BernoulliDrop, MarkovDrop), got {type(process).__name__}"
-            )
-        return ConstantDropRate(process)
-    return as_drop_schedule(0.0 if drop_rate is None else drop_rate)
-
-
-def _process_to_state(process):
-    if isinstance(process, BernoulliDrop):
-        return {"type": "bernoulli", "p": process.p}
-    if isinstance(process, MarkovDrop):
-        return {"type": "markov", "p_keep_to_drop": process.p_keep_to_drop, "p_drop_to_drop": process.p_drop_to_drop}
-    return None
-
-
-def _process_from_state(state):
-    if state is None:
-        return None
-    if state["type"] == "bernoulli":
-        return BernoulliDrop(state["p"])
-    return MarkovDrop(state["p_keep_to_drop"], state["p_drop_to_drop"])
-
-
-def _schedule_to_state(schedule):
-    if isinstance(schedule, LinearDropRate):
-        return {"type": "linear", "start": schedule.start, "end": schedule.end, "n_updates": schedule.n_updates}
-    if isinstance(schedule, ConstantDropRate):
-        process = _process_to_state(schedule.process)
-        return None if process is None else {"type": "constant", "process": process}
-    return None
-
-
-def _schedule_from_state(state):
-    if state is None:
-        return None
-    if state["type"] == "linear":
-        return LinearDropRate(state["start"], state["end"], state["n_updates"])
-    return ConstantDropRate(_process_from_state(state["process"]))

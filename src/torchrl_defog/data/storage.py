@@ -2,8 +2,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Optional, Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 import torch
@@ -12,31 +11,13 @@ from tensordict.utils import NestedKey
 from torchrl.data.replay_buffers.storages import TensorStorage
 
 from ..drop import counter_uniform
+from .mask import DropState, FrameDropWindow
 from .trajectories import check_flat_data
-
-if TYPE_CHECKING:  # pragma: no cover
-    from .sampler import FrameDropSampler
 
 __all__ = ["FrameDropStorage", "FrameDropWindow", "PLACEHOLDERS"]
 
 #: What a dropped frame is replaced with (the paper's Appendix C.2 ablations).
 PLACEHOLDERS = ("last", "zeros", "noise")
-
-
-@dataclass
-class FrameDropWindow:
-    """One batch of windows drawn by a :class:`FrameDropSampler`, as the storage reads it.
-
-    ``index`` holds the true flat indices (padded steps repeat the window's last step),
-    ``read_index = index - drop_span`` where the dropped keys are read, ``drop_span`` is 0 at
-    padded steps, and ``mask`` (``None``: all valid) marks the real steps.
-    """
-
-    index: torch.Tensor
-    read_index: torch.Tensor
-    drop_span: torch.Tensor
-    mask: Optional[torch.Tensor]
-    sampler: "FrameDropSampler"
 
 
 def _integer_index(index):
@@ -139,7 +120,7 @@ class FrameDropStorage(TensorStorage):
         self._noise_stats = None
         self.set_placeholder(placeholder, noise_scale)
         self._pending: Optional[FrameDropWindow] = None
-        self.sampler: Optional["FrameDropSampler"] = None
+        self.drop_state: Optional[DropState] = None  # the mask of the last window handed over
 
     def set_placeholder(self, placeholder: str, noise_scale: Optional[float] = None) -> None:
         """Change the placeholder of dropped frames (and the noise scale) between stages."""
@@ -178,9 +159,9 @@ class FrameDropStorage(TensorStorage):
             return super().get(index)
         if pending is not None and pending.index is index:
             window = pending
-            self.sampler = pending.sampler
-        elif self.sampler is not None and self.sampler.drop_span is not None:
-            window = self.sampler.window_for(index)
+            self.drop_state = pending.state
+        elif self.drop_state is not None and self.drop_state.span is not None:
+            window = self.drop_state.window_for(index)
         else:
             return super().get(index)
         return self._read(window)
@@ -216,7 +197,7 @@ class FrameDropStorage(TensorStorage):
         out.set("drop_span", span.unsqueeze(-1))
         out.set("frame_dropped", dropped.unsqueeze(-1))
         if window.mask is not None:
-            out.set(window.sampler.mask_key, window.mask)
+            out.set(window.state.mask_key, window.mask)
         return out
 
     def _placeholder(self, key, value, index, span, dropped):
@@ -243,15 +224,11 @@ class FrameDropStorage(TensorStorage):
         return (self.noise_scale * (k * mean + k.sqrt() * std * z)).to(value.dtype)
 
     def _current_noise_seed(self) -> int:
-        return 0 if self.sampler is None else self.sampler.noise_seed
+        return 0 if self.drop_state is None else self.drop_state.noise_seed
 
     def _next_frames(self, out, held, window: FrameDropWindow):
         """The next observation as the agent sees it (``drop_next=True``)."""
-        sampler = window.sampler
-        n = sampler.drop_mask.numel()
-        nxt = window.index + 1
-        nxt_c = nxt.clamp_max(n - 1)
-        next_dropped = (nxt < n) & sampler.drop_mask[nxt_c] & ~sampler.trajectories.traj_start[nxt_c]
+        nxt, next_dropped = window.state.next_dropped(window.index)
         next_span = torch.where(next_dropped, window.drop_span + 1, torch.zeros_like(window.drop_span))
         for key in self.observation_keys:
             next_key = ("next", key) if isinstance(key, str) else ("next", *key)

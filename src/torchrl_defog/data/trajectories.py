@@ -90,6 +90,27 @@ class TrajectoryIndex:
         traj_id = self.traj_start.long().cumsum(0) - 1
         return (self.starts + self.lengths - 1)[traj_id]
 
+    def windows(self, context_len: int, batch_size: int, generator: Optional[torch.Generator] = None,
+                device=None, length_weighted: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(index, mask)``, int64 and bool ``[batch_size, context_len]``: windows anchored at a
+        drawn last step ``e``, covering ``[max(trajectory start, e - K + 1), e]`` and right-padded
+        by repeating ``e`` (``mask`` False there). ``e`` is uniform over all transitions
+        (``length_weighted``) or uniform within a uniformly drawn trajectory; drawn from
+        ``generator`` on ``device``."""
+        g, dev = generator, device
+        if length_weighted:
+            end = torch.randint(self.num_transitions, (batch_size,), generator=g, device=dev)
+        else:
+            which = torch.randint(self.num_trajectories, (batch_size,), generator=g, device=dev)
+            length = self.lengths[which]
+            offset = (torch.rand(batch_size, generator=g, device=dev) * length).long()
+            end = self.starts[which] + torch.minimum(offset, length - 1)
+        end = end.unsqueeze(1)
+        first = torch.maximum(self.start_of[end], end - (context_len - 1))
+        index = first + torch.arange(context_len, device=dev)
+        mask = index <= end
+        return torch.minimum(index, end), mask
+
     @classmethod
     def from_starts(cls, traj_start: torch.Tensor) -> "TrajectoryIndex":
         traj_start = torch.as_tensor(traj_start).reshape(-1).bool().clone()

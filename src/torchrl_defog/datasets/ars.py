@@ -22,106 +22,21 @@ Rebuild the shipped policies (``datasets/policies/<env>.npz``) with::
 """
 from __future__ import annotations
 
-import argparse
 import json
-import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
+# ARS_PRESETS, reproduce_command and save_policies are re-exported (imported from here)
+from .ars_config import ARS_PRESETS, ARSConfig, reproduce_command  # noqa: F401
+from .ars_files import _EVAL_KEYS, _HIST_KEYS, _load_checkpoint, _save_checkpoint, save_policies  # noqa: F401
+from .ars_policy import LinearPolicy, _RunningMoments, _with_action_noise
 from .registry import ACTION_NOISE, env_entry, normalized_score
 from .rollout import episode_seed, make_env, run_episodes
 
-__all__ = ["ARSConfig", "ARS_PRESETS", "LinearPolicy", "train_ars", "main"]
-
-
-@dataclass
-class ARSConfig:
-    """Hyper-parameters of one ARS run (defaults: the paper's Hopper values)."""
-
-    env: str = "hopper"
-    n_directions: int = 8  # N: perturbation directions per iteration
-    top_directions: int = 4  # b: best directions used in the update
-    step_size: float = 0.01  # alpha
-    noise: float = 0.025  # nu: perturbation scale
-    reward_shift: float = 1.0  # subtracted from every training reward (survival bonus)
-    max_iterations: int = 180
-    max_seconds: float | None = None  # optional wall-clock cap (makes the run timing-dependent)
-    target_return: float | None = None  # stop once the evaluated return reaches it
-    eval_every: int = 5
-    eval_episodes: int = 3
-    seed: int = 0
-    n_envs: int = 16
-    action_noise: float = 0.0  # Gaussian action-noise std in every training / eval rollout
-    checkpoint_every: int = 10
-
-
-# fields that may differ between a checkpoint and the run resuming it
-_RESUMABLE = ("max_iterations", "max_seconds", "target_return", "checkpoint_every")
-
-
-# The shipped policies' runs (max_iterations: where each was stopped). Hopper: the paper's V2-t
-# values. Walker2d and HalfCheetah: N=16, b=8 (the paper's settings learnt too slowly or
-# oscillated here); HalfCheetah also trains with the datasets' action noise, because a policy
-# trained without it (5600 noise-free) lost 37% of its return under action noise 0.1.
-ARS_PRESETS: dict[str, ARSConfig] = {
-    "hopper": ARSConfig("hopper", 8, 4, 0.01, 0.025, 1.0, max_iterations=180),
-    "halfcheetah": ARSConfig("halfcheetah", 16, 8, 0.02, 0.03, 0.0, max_iterations=642,
-                             action_noise=0.1),
-    "walker2d": ARSConfig("walker2d", 16, 8, 0.02, 0.03, 1.0, max_iterations=508),
-}
-
-
-@dataclass
-class LinearPolicy:
-    """``a = M (s - mean) / std`` (clipping to the action bounds is done by the runner)."""
-
-    M: np.ndarray  # [act_dim, obs_dim]
-    mean: np.ndarray  # [obs_dim]
-    std: np.ndarray  # [obs_dim]
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        return ((obs - self.mean) / self.std) @ self.M.T
-
-
-class _RunningMoments:
-    def __init__(self, dim: int):
-        self.n = 0
-        self.sum = np.zeros(dim)
-        self.sumsq = np.zeros(dim)
-
-    def add(self, n: int, s: np.ndarray, sq: np.ndarray) -> None:
-        self.n += n
-        self.sum += s
-        self.sumsq += sq
-
-    @property
-    def mean(self) -> np.ndarray:
-        return self.sum / max(self.n, 1)
-
-    @property
-    def std(self) -> np.ndarray:
-        if self.n < 2:
-            return np.ones_like(self.sum)
-        var = np.maximum(self.sumsq / self.n - self.mean**2, 0.0)
-        std = np.sqrt(var)
-        return np.where(std < 1e-8, 1.0, std)  # constant features are left unscaled
-
-
-def _with_action_noise(act, seeds, noise: float):
-    """Wrap a batched policy ``act(obs, j, t)``: episode ``j`` adds Gaussian action noise of std
-    ``noise`` drawn from its own generator, seeded by ``seeds[j]`` (``act`` itself if no noise)."""
-    if not noise:
-        return act
-    rngs = [np.random.default_rng([int(s), 7]) for s in seeds]
-
-    def noisy(o, j, t):
-        a = act(o, j, t)
-        return a + noise * np.stack([rngs[i].standard_normal(a.shape[-1]) for i in j])
-
-    return noisy
+__all__ = ["ARSConfig", "ARS_PRESETS", "LinearPolicy", "train_ars"]
 
 
 def evaluate(env_id, policy: LinearPolicy, seeds, n_envs=8, envs=None, action_noise=0.0):
@@ -214,50 +129,6 @@ def train_ars(cfg: ARSConfig, log=print, checkpoint: str | Path | None = None,
         "history": {k: np.asarray(v) for k, v in out.items()},
         "evals": {k: np.asarray(v) for k, v in evals.items()},
     }
-
-
-_HIST_KEYS = ("M", "mean", "std", "timesteps", "seconds", "train_return", "length")
-_EVAL_KEYS = ("iteration", "return", "timesteps", "seconds")
-
-
-def _save_checkpoint(path: Path, cfg, rng, state, hist, evals, elapsed: float) -> None:
-    m = state["moments"]
-    arrays = {f"hist_{k}": np.asarray(v) for k, v in hist.items()}
-    arrays |= {f"evals_{k}": np.asarray(v) for k, v in evals.items()}
-    info = {"config": asdict(cfg), "rng": rng.bit_generator.state, "it": state["it"],
-            "timesteps": state["timesteps"], "moments_n": m.n, "elapsed": elapsed}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        np.savez(f, M=state["M"], moments_sum=m.sum, moments_sumsq=m.sumsq,
-                 info=np.array(json.dumps(info)), **arrays)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def _load_checkpoint(path: Path, cfg, rng, state, hist, evals) -> float:
-    with np.load(path) as z:
-        info = json.loads(str(z["info"]))
-        saved = {k: v for k, v in info["config"].items() if k not in _RESUMABLE}
-        want = {k: v for k, v in asdict(cfg).items() if k not in _RESUMABLE}
-        diff = {k: (saved.get(k), v) for k, v in want.items() if saved.get(k) != v}
-        if diff:
-            raise ValueError(
-                f"ARS checkpoint {path} was written by another run; differing settings "
-                f"(checkpoint, requested): {diff}. Only {list(_RESUMABLE)} may change on resume."
-            )
-        rng.bit_generator.state = info["rng"]
-        state["M"] = z["M"].copy()
-        m = state["moments"]
-        m.n, m.sum, m.sumsq = int(info["moments_n"]), z["moments_sum"].copy(), z["moments_sumsq"].copy()
-        state["it"], state["timesteps"] = int(info["it"]), int(info["timesteps"])
-        for k in hist:
-            v = z[f"hist_{k}"]
-            hist[k] = [x.copy() for x in v] if k in ("M", "mean", "std") else v.tolist()
-        for k in evals:
-            evals[k] = z[f"evals_{k}"].tolist()
-        return float(info["elapsed"])
 
 
 def _iteration(cfg, env_id, envs, rng, state, hist, t0) -> None:
@@ -407,40 +278,6 @@ def select_policies(
     }
 
 
-def save_policies(record: dict, sel: dict, path: Path, command: str) -> Path:
-    """Write the shipped policy file: expert, medium, and the medium-replay checkpoints."""
-    h = record["history"]
-    e, m = sel["expert_iteration"], sel["medium_iteration"]
-    meta = {
-        "algorithm": "ARS V2-t (torchrl_defog.datasets.ars)",
-        "command": command,
-        "config": record["config"],
-        **sel,
-        "replay_episodes_per_iteration": 2 * record["config"]["n_directions"],
-        "replay_noise": record["config"]["noise"],
-        "replay_action_noise": float(record["config"].get("action_noise", 0.0)),
-        "training_timesteps": int(h["timesteps"][-1]),
-        "training_seconds": float(h["seconds"][-1]),
-    }
-    f32 = np.float32
-    path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(
-        path,
-        expert_M=h["M"][e].astype(f32), expert_mean=h["mean"][e].astype(f32),
-        expert_std=h["std"][e].astype(f32),
-        medium_M=h["M"][m].astype(f32), medium_mean=h["mean"][m].astype(f32),
-        medium_std=h["std"][m].astype(f32),
-        # the policies rolled out by iterations 0 .. m-1 (before medium level was reached)
-        replay_M=h["M"][:m].astype(f32), replay_mean=h["mean"][:m].astype(f32),
-        replay_std=h["std"][:m].astype(f32), replay_length=h["length"][:m].astype(f32),
-        replay_train_return=h["train_return"][:m].astype(f32),
-        eval_iteration=record["evals"]["iteration"], eval_return=record["evals"]["return"],
-        eval_timesteps=record["evals"]["timesteps"], eval_seconds=record["evals"]["seconds"],
-        meta=np.array(json.dumps(meta)),
-    )
-    return path
-
-
 def reselect_medium(
     path: Path, *, medium_ratio=(1 / 3, 1 / 2), episodes: int = 20,
     action_noise: float = ACTION_NOISE, grid: int = 24, log=print,
@@ -486,34 +323,7 @@ def reselect_medium(
     return meta
 
 
-def _interrupt(signum, frame):
-    raise KeyboardInterrupt
+if __name__ == "__main__":  # ``python -m torchrl_defog.datasets.ars ...``: the same as ``defog ars ...``
+    import runpy
 
-
-def reproduce_command(cfg: ARSConfig, completed_iterations: int) -> str:
-    """The ``defog ars`` command that retrains exactly this run (flags that differ from the
-    preset; ``--max-iterations`` is the number of iterations actually completed)."""
-    from .ars_cmd import CLI_FLAGS
-
-    preset = ARS_PRESETS[cfg.env]
-    parts = ["defog ars", f"--env {cfg.env}"]
-    if cfg.seed != preset.seed:
-        parts.append(f"--seed {cfg.seed}")
-    for flag in CLI_FLAGS:
-        value = completed_iterations if flag == "max_iterations" else getattr(cfg, flag)
-        if value != getattr(preset, flag):
-            parts.append(f"--{flag.replace('_', '-')} {value}")
-    return " ".join(parts)
-
-
-def main(argv=None) -> None:
-    """``python -m torchrl_defog.datasets.ars ...``: the same as ``defog ars ...``."""
-    from . import ars_cmd
-
-    p = argparse.ArgumentParser(prog="python -m torchrl_defog.datasets.ars", description=ars_cmd.HELP)
-    ars_cmd.add_arguments(p)
-    ars_cmd.run(p.parse_args(argv))
-
-
-if __name__ == "__main__":
-    main()
+    runpy.run_module(f"{__package__}.ars_cmd", run_name="__main__", alter_sys=True)

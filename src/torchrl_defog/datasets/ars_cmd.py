@@ -9,11 +9,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from .ars_config import CLI_FLAGS
 from .registry import ENVS
-
-# ARSConfig fields settable from the command line
-CLI_FLAGS = {"n_directions": int, "top_directions": int, "max_iterations": int,
-             "step_size": float, "noise": float, "action_noise": float}
 
 HELP = "train an ARS behaviour policy and write datasets/policies/<env>.npz"
 
@@ -38,8 +35,8 @@ def run(a: argparse.Namespace) -> int:
     import signal
     from dataclasses import asdict
 
-    from .ars import (ARS_PRESETS, ARSConfig, _interrupt, reproduce_command, reselect_medium,
-                      save_policies, select_policies, train_ars)
+    from .ars import (ARS_PRESETS, ARSConfig, reproduce_command, reselect_medium, save_policies,
+                      select_policies, train_ars)
 
     out = a.out or Path(__file__).parent / "policies" / f"{a.env}.npz"
     if a.reselect_only:
@@ -60,3 +57,17 @@ def run(a: argparse.Namespace) -> int:
     print(f"wrote {out}")
     return 0
 
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def main(argv=None) -> None:
+    """``python -m torchrl_defog.datasets.ars ...``: the same as ``defog ars ...``."""
+    p = argparse.ArgumentParser(prog="python -m torchrl_defog.datasets.ars", description=HELP)
+    add_arguments(p)
+    run(p.parse_args(argv))
+
+
+if __name__ == "__main__":
+    main()

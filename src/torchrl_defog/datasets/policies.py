@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .ars import LinearPolicy
+from .ars_policy import LinearPolicy
 from .registry import env_entry
 
 __all__ = ["POLICY_DIR", "PolicyRecord", "load_policy_record"]

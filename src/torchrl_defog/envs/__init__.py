@@ -1,5 +1,11 @@
-"""torchrl_defog.envs: the env side of frame dropping (FrameDropTransform) and env factories."""
-from .frame_delay import FrameDelayTransform
-from .frame_drop import FrameDropTransform
+"""torchrl_defog.envs: the env side of frame dropping (FrameDropTransform, FrameDelayTransform),
+Atari preprocessing and the env registry (ids, reference scores).
 
-__all__ = ["FrameDropTransform", "FrameDelayTransform"]
+Names are re-exported lazily, so importing :mod:`torchrl_defog.envs.registry` (pure data) does
+not import torch.
+"""
+from .._lazy import lazy_exports
+
+_EXPORTS = {"FrameDropTransform": ".frame_drop", "FrameDelayTransform": ".frame_delay"}
+__all__ = list(_EXPORTS)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

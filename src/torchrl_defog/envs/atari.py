@@ -23,7 +23,7 @@ from torchrl.data import Bounded
 from torchrl.envs import CatFrames, Compose, Transform, TransformedEnv
 from torchrl.envs.transforms.transforms import _apply_to_composite
 
-from ..datasets.registry import ATARI_ENVS as ATARI_GAMES
+from .registry import ATARI_ENVS as ATARI_GAMES
 
 __all__ = [
     "ATARI_GAMES",

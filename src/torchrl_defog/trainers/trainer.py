@@ -145,6 +145,8 @@ class OfflineTrainer:
             on CPU, where it costs nothing, every 50 steps elsewhere). The error names the first
             bad step; with a deferred check the weights have taken the bad updates since, so no
             checkpoint is written after it (the last periodic one is the clean state).
+        allow_slow_precision: run ``precision="bf16"`` on a CPU without fast bf16 matmuls
+            (refused otherwise, see :func:`~torchrl_defog.devices.check_precision_speed`).
 
     Examples:
         >>> import torch
@@ -184,11 +186,15 @@ class OfflineTrainer:
         precision: str = "fp32",
         compile: bool = False,
         check_every: Optional[int] = None,
+        allow_slow_precision: bool = False,
     ):
         if int(total_steps) < 0:
             raise ValueError(f"total_steps must be >= 0, got {total_steps!r}")
         if precision not in ("fp32", "bf16"):
             raise ValueError(f"precision must be 'fp32' or 'bf16', got {precision!r}")
+        from ..devices import check_precision_speed
+
+        check_precision_speed(precision, device if device is not None else "cpu", allow_slow=allow_slow_precision)
         self.device = None if device is None else torch.device(device)
         self.precision = precision
         self.compile = bool(compile)

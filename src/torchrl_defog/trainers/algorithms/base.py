@@ -22,7 +22,7 @@ from ..._registry import METHOD_REGISTRY
 
 __all__ = [
     "Method", "Stage", "MainStage", "FreezeTrunkStage", "OnlineStage", "Run", "register_method", "get_method",
-    "drop_schedule", "COMMON_FIELDS", "SEQUENCE_FIELDS", "DROP_FIELDS", "FINETUNE_FIELDS", "ONLINE_FIELDS",
+    "for_method", "drop_schedule", "COMMON_FIELDS", "SEQUENCE_FIELDS", "DROP_FIELDS", "FINETUNE_FIELDS", "ONLINE_FIELDS",
     "TD3BC_FIELDS",
 ]
 
@@ -30,7 +30,8 @@ __all__ = [
 COMMON_FIELDS: FrozenSet[str] = frozenset({
     "env", "level", "dataset", "dataset_root", "preset", "method", "seed", "steps", "update_interval",
     "length_weighted", "init_from", "target_return", "eval_drop_rates", "eval_episodes", "eval_max_steps",
-    "eval_every", "log_every", "checkpoint_every", "logger", "num_threads", "device", "precision", "compile",
+    "eval_every", "log_every", "checkpoint_every", "logger", "num_threads", "device", "precision",
+    "allow_slow_precision", "compile",
 })
 #: The Decision Transformer trunk and its optimisation (DT, DeFog).
 SEQUENCE_FIELDS: FrozenSet[str] = frozenset({
@@ -266,10 +267,31 @@ class Method:
 
         if cfg.precision == "auto" and self.auto_precision is not None:
             return self.auto_precision
-        return resolve_precision(cfg.precision, device)
+        return resolve_precision(cfg.precision, device, allow_slow=cfg.allow_slow_precision)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r})"
+
+
+def for_method(cfg, name: str):
+    """``(cfg for method name, dropped)``: ``cfg`` with ``method=name`` and every field that
+    method does not read put back to the preset's (or default) value; ``dropped`` names those
+    fields. For grids that apply one set of overrides to several methods and say what did not
+    apply (a single run is refused instead, see :meth:`Method.check_fields`).
+
+    Examples:
+        >>> from torchrl_defog.configs import get_preset
+        >>> cfg, dropped = for_method(get_preset("tiny", finetune_steps=3, lr=0.01), "td3bc")
+        >>> cfg.method, cfg.finetune_steps, dropped
+        ('td3bc', 10, ['finetune_steps', 'lr'])
+    """
+    method = get_method(name)
+    probe = cfg.replace(method=name) if cfg.online_steps is None or method.supports_online else \
+        cfg.replace(method=name, online_steps=None)
+    reads, base = method.all_reads(probe), probe.baseline()
+    back = {f.name: getattr(base, f.name) for f in fields(probe)
+            if f.name not in reads and getattr(probe, f.name) != getattr(base, f.name)}
+    return probe.replace(**back), sorted(back)
 
 
 def register_method(method: Method, *, replace: bool = False) -> Method:
