@@ -9,7 +9,7 @@ an object: ``register_method(MyMethod())`` (one file, no library change).
 Examples:
     >>> from torchrl_defog._registry import Registry
     >>> reg = Registry("widget")
-    >>> reg.register("json_dumps", "json:dumps")
+    >>> _ = reg.register("json_dumps", "json:dumps")
     >>> "json_dumps" in reg, list(reg)
     (True, ['json_dumps'])
     >>> reg.get("json_dumps")([1])

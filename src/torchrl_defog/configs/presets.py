@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from typing import Dict, List
 
-from .run import RunConfig
+from .run import PRESET_TABLE, RunConfig
 
 __all__ = ["PRESETS", "get_preset", "list_presets", "ENV_TARGETS"]
 
@@ -120,6 +120,7 @@ def _atari_presets() -> Dict[str, RunConfig]:
 
 
 PRESETS: Dict[str, RunConfig] = _build_presets()
+PRESET_TABLE.update(PRESETS)
 
 
 def list_presets() -> List[str]:

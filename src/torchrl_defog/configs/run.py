@@ -32,6 +32,9 @@ __all__ = ["RunConfig", "METHODS"]
 #: The registered method names (a live view of the method registry).
 METHODS = METHOD_REGISTRY
 
+#: name -> preset config, filled by :mod:`.presets` (imported with the package).
+PRESET_TABLE: Dict[str, "RunConfig"] = {}
+
 
 @dataclass
 class RunConfig:
@@ -311,11 +314,9 @@ class RunConfig:
         check of fields it does not read)."""
         if self.preset is None:
             return RunConfig(method=self.method)
-        from .presets import PRESETS
-
-        if self.preset not in PRESETS:
+        if self.preset not in PRESET_TABLE:
             raise ValueError(f"preset {self.preset!r} (the config's preset field) is not a known preset")
-        return PRESETS[self.preset]
+        return PRESET_TABLE[self.preset]
 
     @property
     def dataset_id(self) -> str:

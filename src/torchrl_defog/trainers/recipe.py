@@ -17,13 +17,13 @@ Files in ``out_dir``:
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Optional, Union
 
 import torch
 
 from .._registry import family_for
+from ..agents import Agent, _inference_policy, load_agent
 from ..configs import METHODS, RunConfig
 from ..lock import locked_run
 from .algorithms.base import Run, drop_schedule
@@ -57,23 +57,6 @@ def build_loss(cfg: RunConfig, policy, action_dim: int):
     from types import SimpleNamespace
 
     return family_for(cfg.env).sequence_loss(cfg, policy, SimpleNamespace(act_dim=int(action_dim)))
-
-
-@dataclass
-class Agent:
-    """A trained policy ready for evaluation."""
-
-    name: str
-    cfg: RunConfig
-    policy: torch.nn.Module
-    inference: torch.nn.Module
-    stats: object
-    step: int
-    path: Optional[Path] = None
-
-
-def _inference_policy(cfg: RunConfig, policy):
-    return METHODS.get(cfg.method).inference_policy(cfg, policy)
 
 
 def _make_logger(cfg: RunConfig, out_dir: Path, dist: DistInfo):
@@ -327,29 +310,3 @@ def _check_ranks(policy, sampler) -> dict:
         "params_in_sync": all(torch.equal(all_params[0], p) for p in all_params),
         "masks_differ": len({tuple(m.tolist()) for m in all_masks}) == world,
     }
-
-
-def load_agent(path: Union[str, Path], name: Optional[str] = None) -> Agent:
-    """Rebuild the policy stored in a checkpoint (``final.pt``, ``main.pt`` or ``checkpoint.pt``)."""
-    from ..data import DatasetStats
-    from ..errors import CheckpointError
-
-    path = Path(path)
-
-    ck = load_checkpoint(path)
-    if "policy_state" not in ck:
-        raise CheckpointError(path, f"holds no policy (keys: {sorted(ck)})")
-    try:
-        cfg = RunConfig.from_dict(ck["config"])
-        stats = DatasetStats.from_dict(ck["stats"])
-        _, policy = build_policy(cfg, stats, ck["model_kwargs"])
-        policy.load_state_dict(ck["policy_state"])
-    except (KeyError, TypeError, ValueError, RuntimeError) as err:
-        detail = " ".join(str(err).split())
-        raise CheckpointError(path, f"does not describe a policy this torchrl_defog builds ({type(err).__name__}: "
-                                    f"{detail[:300]}{'...' if len(detail) > 300 else ''})") from None
-    policy.eval()
-    return Agent(
-        name=name or cfg.method, cfg=cfg, policy=policy, inference=_inference_policy(cfg, policy),
-        stats=stats, step=int(ck.get("step", 0)), path=path,
-    )

@@ -57,7 +57,7 @@ def render_checkpoint(
         fps: video frame rate (default: real time, at most 30).
     """
     from ...families import family_for
-    from ...trainers.recipe import load_agent
+    from ...agents import load_agent
 
     _require_pillow()
     if out is None and not strip:
