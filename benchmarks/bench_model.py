@@ -167,6 +167,79 @@ def bench_training(config, variants, repeats, steps):
     return med
 
 
+_GEMMS = ("mm", "addmm", "bmm", "baddbmm", "matmul", "linear")
+
+
+def gemm_shapes(step, td):
+    """The matrix products one training step runs (forward and backward), as ``(op, shapes)``,
+    captured with a TorchDispatchMode (the ATen calls, after autograd)."""
+    from torch.utils._python_dispatch import TorchDispatchMode
+
+    seen = []
+
+    class Capture(TorchDispatchMode):
+        def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+            name = func.overloadpacket.__name__
+            if name in _GEMMS:
+                seen.append((name, tuple(tuple(a.shape) if isinstance(a, torch.Tensor) else a for a in args)))
+            return func(*args, **(kwargs or {}))
+
+    with Capture():
+        step(td)
+    return seen
+
+
+def gemm_floor(shapes, repeats=5, loops=3):
+    """Seconds the captured products take alone (fp32, same threads): the step's matmul floor."""
+    ops = []
+    for name, shp in shapes:
+        tensors = [torch.randn(s, device=DEVICE) if isinstance(s, tuple) else s for s in shp]
+        ops.append((getattr(torch.ops.aten, name).default, tensors))
+    for fn, args in ops:  # warm-up
+        fn(*args)
+    times = []
+    for _ in range(repeats):
+        sync()
+        t0 = time.perf_counter()
+        for _ in range(loops):
+            for fn, args in ops:
+                fn(*args)
+        sync()
+        times.append((time.perf_counter() - t0) / loops)
+    return statistics.median(times)
+
+
+def report_floor(config, variants, med):
+    """The fp32 step as a multiple of its own matmul floor (GEMM shapes timed alone, this run)."""
+    cfg = CONFIGS[config]
+    td = batch(cfg["batch"]).to(DEVICE)
+    name = "defog_fused" if "defog_fused" in variants else ("defog" if "defog" in variants else None)
+    if name is None:
+        return None
+    torch.manual_seed(0)
+    shapes = gemm_shapes(make_variant(name, cfg), td)
+    floor = gemm_floor(shapes)
+    flops = sum(2 * _flops(n, s) for n, s in shapes)
+    print(f"  matmul floor: {len(shapes)} GEMMs ({flops / 1e9:.1f} GFLOP) alone {floor * 1e3:.1f} ms "
+          f"({flops / floor / 1e9:.0f} GFLOP/s); {name} step = {med[name] / floor:.2f}x the floor")
+    return floor
+
+
+def _flops(name, shapes):
+    """Multiply-adds of one product (operands' shapes)."""
+    import math
+
+    ts = [s for s in shapes if isinstance(s, tuple)]
+    if name == "addmm":
+        ts = ts[1:]
+    elif name == "baddbmm":
+        ts = ts[1:]
+    if len(ts) < 2:
+        return 0
+    a, b = ts[0], ts[1]
+    return math.prod(a) * b[-1]
+
+
 def bench_inference(config, repeats, calls):
     cfg = CONFIGS[config]
     torch.manual_seed(0)
@@ -225,6 +298,9 @@ def main():
     parser.add_argument("--rss", default=None, help="'report': peak RSS of 20 paper-size steps, fp32 vs bf16")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    from machine import describe
+
+    print(describe(args.threads), flush=True)
     global DEVICE
     DEVICE = torch.device(args.device)
     warnings.filterwarnings("ignore")
@@ -236,7 +312,9 @@ def main():
         paper = config == "paper"
         repeats = args.repeats or (3 if args.quick or paper else 7)
         steps = args.steps or (1 if paper else (3 if args.quick else 10))
-        bench_training(config, variants, repeats, steps)
+        med = bench_training(config, variants, repeats, steps)
+        if DEVICE.type == "cpu":
+            report_floor(config, variants, med)
         if not args.no_inference:
             bench_inference(config, repeats, 10 if paper else (30 if args.quick else 100))
 
