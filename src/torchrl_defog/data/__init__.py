@@ -3,7 +3,9 @@
 - :func:`make_defog_buffer` builds a TorchRL replay buffer of frame-dropped context windows
   from a flat TED dataset; it combines :class:`FrameDropSampler` (windows, drop mask, spans)
   with :class:`FrameDropStorage` (reads dropped frames at the last delivered index), which
-  share a :class:`DropState` (the mask the sampler draws and the storage reads);
+  share a :class:`DropState` (the mask the sampler draws and the storage reads); the sample's
+  entry names are TorchRL-style keys (:class:`SampleKeys`, ``FrameDropSampler.set_keys`` /
+  ``make_defog_buffer(keys=...)``), written before the buffer's transforms run;
   :func:`make_transition_buffer` serves ``[B]`` agent-view transitions for transition losses.
 - :class:`TrajectoryIndex` / :func:`add_trajectory_keys`: trajectory boundaries, ``timestep``
   and ``return_to_go`` of flat datasets.
@@ -14,7 +16,7 @@ from __future__ import annotations
 import importlib
 
 from .buffer import make_defog_buffer, make_transition_buffer
-from .mask import DropState
+from .mask import DropState, SampleKeys
 from .sampler import MASK_KEY, FrameDropSampler
 from .storage import PLACEHOLDERS, FrameDropStorage, FrameDropWindow
 from .trajectories import DONE_KEYS, TrajectoryIndex, add_trajectory_keys
@@ -35,6 +37,7 @@ __all__ = [
     "FrameDropStorage",
     "FrameDropWindow",
     "DropState",
+    "SampleKeys",
     "TrajectoryIndex",
     "add_trajectory_keys",
     "MASK_KEY",

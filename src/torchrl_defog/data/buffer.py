@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import warnings
-from typing import Optional, Sequence
+from typing import Mapping, Optional, Sequence
 
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
@@ -36,6 +36,7 @@ def make_defog_buffer(
     traj_key: Optional[NestedKey] = "episode",
     end_keys: Sequence[NestedKey] = DONE_KEYS,
     mask_key: NestedKey = MASK_KEY,
+    keys: Optional[Mapping[str, NestedKey]] = None,
     transform=None,
     prefetch: Optional[int] = None,
     device=None,
@@ -61,6 +62,14 @@ def make_defog_buffer(
       TorchRL losses such as ``DTLoss`` / ``OnlineDTLoss`` leave padding out through their
       default ``loss_mask_key="auto"``.
 
+    All of these but ``"index"`` (the buffer's own, written after the transforms) are in the
+    data before ``transform`` runs, so e.g. TorchRL's sota ``dt.py`` ``RenameTransform`` to
+    ``"observation_cat"``, ... renames ``"drop_span"`` to ``"drop_span_cat"`` with no stray
+    ``"drop_span"`` left. Or name the entries directly, TorchRL-style: ``keys={"drop_span":
+    "drop_span_cat", "observation": "observation_cat", ...}`` here, or
+    ``rb.sampler.set_keys(...)`` later (accepted: ``drop_span``, ``frame_dropped``, ``mask``,
+    ``observation``, ``return_to_go``, ``action``; ``rb.sampler.tensor_keys`` holds them).
+
     Args:
         data (TensorDictBase): a flat TED dataset ``[N]`` with ``"observation"``, ``"action"``,
             ``"episode"`` (or done flags), ``("next", "reward")``, ...; ``"timestep"`` and
@@ -70,7 +79,7 @@ def make_defog_buffer(
         context_len (int): ``K``, steps per window.
         batch_size (int): windows per batch.
         drop_rate, process, update_interval, fixed_mask, length_weighted, seed, traj_key,
-            end_keys, mask_key: see :class:`~torchrl_defog.data.FrameDropSampler`. With neither
+            end_keys, mask_key, keys: see :class:`~torchrl_defog.data.FrameDropSampler`. With neither
             ``drop_rate`` nor ``process`` nothing is dropped (a plain Decision Transformer buffer).
         placeholder, noise_scale, drop_action, drop_next, observation_keys: see
             :class:`~torchrl_defog.data.FrameDropStorage`.
@@ -107,6 +116,17 @@ def make_defog_buffer(
         >>> rb.sampler.set_drop_rate(0.9)  # e.g. the freeze-trunk stage
         >>> round(rb.sample() is not None and rb.sampler.process.drop_rate, 2)
         0.9
+
+        Entry names as TorchRL's sota ``dt.py`` gives them, for its ``DTLoss`` set-up:
+
+        >>> rb = make_defog_buffer(data, context_len=20, batch_size=8, drop_rate=0.8, seed=0, keys={
+        ...     "observation": "observation_cat", "action": "action_cat",
+        ...     "return_to_go": "return_to_go_cat", "drop_span": "drop_span_cat"})
+        >>> batch = rb.sample()
+        >>> sorted(k for k in batch.keys() if k.endswith("_cat"))
+        ['action_cat', 'drop_span_cat', 'observation_cat', 'return_to_go_cat']
+        >>> [k for k in ("observation", "action", "return_to_go", "drop_span") if k in batch.keys()]
+        []
     """
     check_flat_data(data)
     if context_len == 1 and not drop_next and not _transitions and (drop_rate or process is not None):
@@ -127,6 +147,7 @@ def make_defog_buffer(
         traj_key=traj_key,
         end_keys=end_keys,
         mask_key=mask_key,
+        keys=keys,
         seed=seed,
         transitions=_transitions,
         device=device,

@@ -2,23 +2,86 @@
 
 One object holds what a frame-dropped read of the dataset depends on: the trajectory boundaries,
 the drop mask, the drop spans (with train-time delays: the age of the newest arrived frame), the
-seed of the placeholder noise and the key the validity mask goes to.
+seed of the placeholder noise and the names the sampled entries go to (:class:`SampleKeys`).
 :class:`~torchrl_defog.data.FrameDropSampler` owns one and updates it (mask draws, loads,
 trajectory boundaries); :class:`~torchrl_defog.data.FrameDropStorage` only reads it, through the
 :class:`FrameDropWindow` batches it is handed, so the storage needs nothing of the sampler.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Optional
 
 import torch
-from tensordict.utils import NestedKey
+from tensordict.utils import NestedKey, unravel_key
 
 from ..drop import DropProcess, arrival_spans, drop_spans
 from .trajectories import TrajectoryIndex
 
-__all__ = ["DropState", "FrameDropWindow", "delay_distribution"]
+__all__ = ["DropState", "FrameDropWindow", "SampleKeys", "MASK_KEY", "delay_distribution"]
+
+#: Where the validity mask of padded windows goes: the entry that TorchRL losses read with
+#: ``loss_mask_key="auto"`` (and that :class:`~torchrl.data.SliceSampler` writes).
+MASK_KEY = ("collector", "mask")
+
+#: The :class:`SampleKeys` fields that rename an entry the storage reads from the dataset.
+RENAMED_ENTRIES = ("observation", "return_to_go", "action")
+
+
+@dataclass
+class SampleKeys:
+    """The names of the entries a frame-dropped sample is given (TorchRL's ``_AcceptedKeys``).
+
+    :class:`~torchrl_defog.data.FrameDropSampler` keeps one as ``sampler.tensor_keys`` (its
+    ``_AcceptedKeys``), changed with ``sampler.set_keys(...)`` or
+    ``make_defog_buffer(..., keys={...})``; :class:`~torchrl_defog.data.FrameDropStorage` writes
+    its entries under these names before the replay buffer's transforms run.
+
+    Attributes:
+        drop_span (NestedKey): int64 ``[..., 1]`` drop spans. Defaults to ``"drop_span"``.
+        frame_dropped (NestedKey): bool ``[..., 1]`` dropped flags. Defaults to ``"frame_dropped"``.
+        mask (NestedKey): bool validity mask of the padded windows. Defaults to
+            ``("collector", "mask")``, which TorchRL losses read with ``loss_mask_key="auto"``
+            (point a loss elsewhere with ``loss.loss_mask_key = ...``).
+        observation (NestedKey): the name of the sample's ``"observation"`` entry (the dropped
+            view). Defaults to ``"observation"``.
+        return_to_go (NestedKey): the name of the sample's ``"return_to_go"`` entry (the
+            dropped view). Defaults to ``"return_to_go"``.
+        action (NestedKey): the name of the sample's ``"action"`` entry (the true action, or
+            the held one with ``drop_action=True``). Defaults to ``"action"``.
+
+    ``drop_span`` / ``frame_dropped`` also name the ``("next", ...)`` entries of ``drop_next``,
+    and ``observation`` / ``return_to_go`` / ``action`` rename ``("next", <default>)`` too
+    where the sample has it (as TorchRL's sota ``dt.py`` renames ``("next", "observation")``
+    with ``"observation"``).
+
+    Examples:
+        >>> from torchrl_defog.data import FrameDropSampler
+        >>> keys = FrameDropSampler(4).tensor_keys
+        >>> keys.drop_span, keys.mask, keys.observation
+        ('drop_span', ('collector', 'mask'), 'observation')
+    """
+
+    drop_span: NestedKey = "drop_span"
+    frame_dropped: NestedKey = "frame_dropped"
+    mask: NestedKey = MASK_KEY
+    observation: NestedKey = "observation"
+    return_to_go: NestedKey = "return_to_go"
+    action: NestedKey = "action"
+
+    def set(self, **kwargs) -> None:
+        """Set names in place (``None``: back to the default), as TorchRL's ``set_keys`` does."""
+        accepted = [f.name for f in fields(self)]
+        unknown = sorted(set(kwargs) - set(accepted))
+        if unknown:
+            raise ValueError(f"{unknown} are not accepted keys; accepted keys are {accepted}")
+        for name, key in kwargs.items():
+            key = getattr(type(self), name) if key is None else unravel_key(key)
+            setattr(self, name, key)
+
+    def renames(self) -> dict:
+        """``{default name: new name}`` of the dataset entries renamed away from their defaults."""
+        return {name: getattr(self, name) for name in RENAMED_ENTRIES if getattr(self, name) != name}
 
 
 def delay_distribution(max_delay: int, delay_probs=None) -> tuple[int, torch.Tensor]:
@@ -42,7 +105,7 @@ class FrameDropWindow:
     ``read_index = index - drop_span`` where the dropped keys are read, ``drop_span`` is 0 at
     padded steps, and ``mask`` (``None``: all valid) marks the real steps. ``state`` is the
     :class:`DropState` the window was read under (full mask, trajectory starts, noise seed,
-    mask key).
+    entry names).
     """
 
     index: torch.Tensor
@@ -56,7 +119,8 @@ class DropState:
     """The drop mask of a flat dataset of ``N`` transitions, with what reads under it need.
 
     Attributes:
-        mask_key (NestedKey): where the validity mask of sampled windows goes.
+        keys (SampleKeys): the names of the sampled entries (the sampler's ``tensor_keys``);
+            ``mask_key`` is ``keys.mask``, where the validity mask of sampled windows goes.
         trajectories (TrajectoryIndex or None): the boundaries the mask was drawn over.
         dropped (bool ``[N]`` or None): True where a transition is dropped.
         span (int64 ``[N]`` or None): the drop span of every transition (``None`` until the
@@ -80,13 +144,24 @@ class DropState:
         ([0, 3], [2, 1])
     """
 
-    def __init__(self, mask_key: NestedKey):
-        self.mask_key = mask_key
+    def __init__(self, mask_key: NestedKey = MASK_KEY, *, keys: Optional[SampleKeys] = None):
+        if keys is None:
+            keys = SampleKeys()
+            keys.set(mask=mask_key)
+        self.keys = keys
         self.trajectories: Optional[TrajectoryIndex] = None
         self.dropped: Optional[torch.Tensor] = None
         self.span: Optional[torch.Tensor] = None
         self.delay: Optional[torch.Tensor] = None
         self.noise_seed = 0
+
+    @property
+    def mask_key(self) -> NestedKey:
+        return self.keys.mask
+
+    @mask_key.setter
+    def mask_key(self, mask_key: NestedKey) -> None:
+        self.keys.set(mask=mask_key)
 
     # -- updates (by the sampler) -----------------------------------------------------------
     def attach(self, trajectories: TrajectoryIndex) -> None:

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Optional, Sequence
+from typing import Any, Mapping, Optional, Sequence
 
 import torch
 from tensordict import TensorDictBase
@@ -18,15 +18,11 @@ from ..drop import (
     drop_schedule_from_state,
     drop_schedule_to_state,
 )
-from .mask import DropState, FrameDropWindow, delay_distribution
+from .mask import MASK_KEY, DropState, FrameDropWindow, SampleKeys, delay_distribution
 from .storage import FrameDropStorage
 from .trajectories import DONE_KEYS, TrajectoryIndex
 
 __all__ = ["FrameDropSampler", "MASK_KEY"]
-
-#: Where the validity mask of padded windows goes: the entry that TorchRL losses read with
-#: ``loss_mask_key="auto"`` (and that :class:`~torchrl.data.SliceSampler` writes).
-MASK_KEY = ("collector", "mask")
 
 _STATE_FILE = "frame_drop_sampler.pt"
 
@@ -44,16 +40,25 @@ class FrameDropSampler(Sampler):
     How the pieces fit. This sampler does all of the index arithmetic: it picks windows, keeps
     the mask and spans as ``[N]`` tensors (in its :class:`~torchrl_defog.data.DropState`,
     ``sampler.drop_state``, which the storage reads), and for each batch returns the true flat indices
-    ``[B, K]`` (padded steps repeat the window's last step, so any storage can be read there)
-    with an info dict holding the validity mask (``mask_key``, bool ``[B, K]``) and
-    ``"drop_span"`` (int64 ``[B, K, 1]``, 0 at padding). A TorchRL buffer writes the info into the
-    sample *after* its transforms, so the reading itself is left to
-    :class:`~torchrl_defog.data.FrameDropStorage`: the sampler hands it the window it just drew,
-    and the storage gathers every key once, the dropped keys at the shifted index, zeroes the
-    padding and writes mask and span into the data before any transform runs.
+    ``[B, K]`` (padded steps repeat the window's last step, so any storage can be read there).
+    A TorchRL buffer writes the sampler's info into the sample *after* its transforms, so the
+    reading itself is left to :class:`~torchrl_defog.data.FrameDropStorage`: the sampler hands it
+    the window it just drew, and the storage gathers every key once, the dropped keys at the
+    shifted index, zeroes the padding and writes the validity mask (bool ``[B, K]``), the drop
+    span (int64 ``[B, K, 1]``, 0 at padding) and the dropped flag into the data before any
+    transform runs; the info then holds none of them (the buffer adds its own ``"index"``), so a
+    transform such as ``RenameTransform`` renames them for good.
     :func:`~torchrl_defog.data.make_defog_buffer` wires the two into a
     :class:`~torchrl.data.TensorDictReplayBuffer`. With a plain ``TensorStorage`` the sampler
-    still works and still reports mask and spans, but observations are not replaced.
+    still works and reports mask and spans in its info (written after the transforms), but
+    observations are not replaced.
+
+    Keys. The sample's entry names are TorchRL-style configurable keys: ``sampler.tensor_keys``
+    (a :class:`~torchrl_defog.data.SampleKeys`, the sampler's ``_AcceptedKeys``) holds
+    ``drop_span``, ``frame_dropped``, ``mask``, ``observation``, ``return_to_go`` and ``action``,
+    changed with :meth:`set_keys` (or ``keys={...}`` here and in
+    :func:`~torchrl_defog.data.make_defog_buffer`) so the outputs are named directly, e.g. as
+    TorchRL's sota ``dt.py`` names them (``"observation_cat"``, ...).
 
     Windows. A window is anchored at its last valid step ``e``: it covers
     ``[max(trajectory start, e - K + 1), e]`` and is right-padded to ``K`` steps. ``e`` is drawn
@@ -85,6 +90,9 @@ class FrameDropSampler(Sampler):
         end_keys (sequence of NestedKey): done flags used when ``traj_key`` is absent.
         mask_key (NestedKey): where the validity mask goes. Defaults to
             ``("collector", "mask")``, which TorchRL losses pick up with ``loss_mask_key="auto"``.
+            Same as ``keys={"mask": ...}``.
+        keys (mapping, optional): names of the sample's entries, as :meth:`set_keys` takes them
+            (applied after ``mask_key``). Defaults to the names above.
         seed (int, optional): seeds the sampler's own ``torch.Generator`` (windows, masks and
             placeholder noise all come from it; the global RNG is never touched after
             construction). ``None`` draws a seed from the global torch RNG. A generator given to
@@ -134,8 +142,14 @@ class FrameDropSampler(Sampler):
         >>> expected = batch["index"] - batch["drop_span"].squeeze(-1)
         >>> bool((obs[valid] == expected[valid]).all())
         True
+        >>> sampler.set_keys(drop_span="drop_span_cat", observation="observation_cat")
+        >>> batch = rb.sample()
+        >>> "drop_span_cat" in batch.keys(), "drop_span" in batch.keys(), batch["observation_cat"].shape
+        (True, False, torch.Size([4, 8, 1]))
     """
 
+    _AcceptedKeys = SampleKeys  # TorchRL's convention: the configurable entry names
+    default_keys = SampleKeys
     requires_shared_state = True  # the drop mask and the update counter change as it samples
 
     def __init__(
@@ -155,10 +169,14 @@ class FrameDropSampler(Sampler):
         device=None,
         max_delay: int = 0,
         delay_probs: Optional[Sequence[float]] = None,
+        keys: Optional[Mapping[str, NestedKey]] = None,
     ):
         self.max_delay, self.delay_probs = delay_distribution(max_delay, delay_probs)
-        #: the mask, spans, delays, boundaries and noise seed: updated here (in place), read by the storage
+        #: the mask, spans, delays, boundaries, noise seed and entry names: updated here (in
+        #: place), read by the storage
         self.drop_state = DropState(mask_key)
+        if keys is not None:
+            self.set_keys(**keys)
         if isinstance(context_len, bool) or not isinstance(context_len, int) or context_len < 1:
             raise ValueError(f"context_len must be an integer >= 1, got {context_len!r}")
         if transitions and context_len != 1:
@@ -224,6 +242,35 @@ class FrameDropSampler(Sampler):
         self._schedule_step = 0
         self.request_redraw()
 
+    def set_keys(self, **kwargs: Optional[NestedKey]) -> None:
+        """Name the sample's entries, as TorchRL's losses take ``set_keys`` (``None``: default).
+
+        Accepted keys (:class:`~torchrl_defog.data.SampleKeys`): ``drop_span``,
+        ``frame_dropped``, ``mask``, ``observation``, ``return_to_go``, ``action``. The
+        storage writes them before the replay buffer's transforms run; a batch already
+        prefetched keeps the names it was read with. The sampler's state is not affected.
+
+        Examples:
+            >>> import torch
+            >>> from tensordict import TensorDict
+            >>> from torchrl_defog.data import make_defog_buffer
+            >>> data = TensorDict({"observation": torch.randn(40, 3), "action": torch.zeros(40, 2),
+            ...     "episode": torch.arange(40) // 20, ("next", "reward"): torch.ones(40, 1)}, [40])
+            >>> rb = make_defog_buffer(data, context_len=5, batch_size=2, drop_rate=0.5, seed=0)
+            >>> rb.sampler.set_keys(mask="mask", return_to_go="return_to_go_cat")
+            >>> sorted(k for k in rb.sample().keys() if k in ("mask", "collector", "return_to_go_cat"))
+            ['mask', 'return_to_go_cat']
+            >>> rb.sampler.set_keys(mask=None)  # back to ("collector", "mask")
+            >>> rb.sampler.tensor_keys.mask
+            ('collector', 'mask')
+        """
+        self.tensor_keys.set(**kwargs)
+
+    @property
+    def tensor_keys(self) -> SampleKeys:
+        """The names of the sample's entries (see :meth:`set_keys`)."""
+        return self.drop_state.keys
+
     def request_redraw(self) -> None:
         """Draw a new mask before the next batch (the update counter restarts there)."""
         self._force_redraw = True
@@ -241,7 +288,7 @@ class FrameDropSampler(Sampler):
 
     @mask_key.setter
     def mask_key(self, mask_key: NestedKey) -> None:
-        self.drop_state.mask_key = mask_key
+        self.set_keys(mask=mask_key)
 
     @property
     def drop_mask(self) -> Optional[torch.Tensor]:
@@ -332,9 +379,11 @@ class FrameDropSampler(Sampler):
         window = self.drop_state.window(index, mask)
         self._since_draw += 1
         self._num_batches += 1
-        if isinstance(storage, FrameDropStorage):
+        if isinstance(storage, FrameDropStorage):  # it writes mask and spans before the transforms
             storage._pending = window
-        return index, {self.mask_key: mask, "drop_span": window.drop_span.unsqueeze(-1)}
+            return index, {}
+        keys = self.tensor_keys
+        return index, {keys.mask: mask, keys.drop_span: window.drop_span.unsqueeze(-1)}
 
     def window_for(self, index: torch.Tensor) -> Optional[FrameDropWindow]:
         """The frame-drop reading of arbitrary true indices (all treated as valid)."""

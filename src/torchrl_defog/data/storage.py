@@ -11,13 +11,18 @@ from tensordict.utils import NestedKey
 from torchrl.data.replay_buffers.storages import TensorStorage
 
 from ..drop import counter_uniform
-from .mask import DropState, FrameDropWindow
+from .mask import DropState, FrameDropWindow, SampleKeys
 from .trajectories import check_flat_data
 
 __all__ = ["FrameDropStorage", "FrameDropWindow", "PLACEHOLDERS"]
 
 #: What a dropped frame is replaced with (the paper's Appendix C.2 ablations).
 PLACEHOLDERS = ("last", "zeros", "noise")
+
+
+def _next(key: NestedKey) -> NestedKey:
+    """``("next", key)`` for a string or nested key."""
+    return ("next", key) if isinstance(key, str) else ("next", *key)
 
 
 def _integer_index(index):
@@ -39,7 +44,10 @@ class FrameDropStorage(TensorStorage):
     index. It then applies the placeholder, zeroes the right padding and writes ``"drop_span"``
     (int64 ``[..., 1]``), ``"frame_dropped"`` (bool ``[..., 1]``) and the sampler's validity mask
     into the data, so that the replay buffer's transforms, which run before the sampler's info is
-    written into the sample, already see them.
+    written into the sample, already see them (and a ``RenameTransform`` renames them for good).
+    The names are the sampler's ``tensor_keys``
+    (:meth:`~torchrl_defog.data.FrameDropSampler.set_keys`), which also rename the
+    ``"observation"``, ``"return_to_go"`` and ``"action"`` entries of the read.
 
     Other integer-array indices (a tensor, a numpy array or a list of ints:
     ``rb.storage[torch.tensor([...])]`` and ``rb[torch.tensor([...])]``, which TorchRL passes on
@@ -110,7 +118,7 @@ class FrameDropStorage(TensorStorage):
         if self.drop_action:
             required.append(action_key)
         if self.drop_next:
-            required += [("next", k) if isinstance(k, str) else ("next", *k) for k in self.observation_keys]
+            required += [_next(k) for k in self.observation_keys]
         missing = [k for k in required if storage.get(k, None) is None]
         if missing:
             raise KeyError(
@@ -136,7 +144,7 @@ class FrameDropStorage(TensorStorage):
         self.placeholder = placeholder
 
     def _step_change_stats(self, key):
-        next_key = ("next", key) if isinstance(key, str) else ("next", *key)
+        next_key = _next(key)
         obs, nxt = self._storage.get(key), self._storage.get(next_key, None)
         if nxt is None:
             raise KeyError(f"placeholder='noise' needs {next_key!r} to measure step-to-step changes")
@@ -194,10 +202,12 @@ class FrameDropStorage(TensorStorage):
                                                   torch.zeros((), dtype=t.dtype, device=t.device)))
         elif mask is not None and not bool(mask.all()):
             out[~mask] = 0
-        out.set("drop_span", span.unsqueeze(-1))
-        out.set("frame_dropped", dropped.unsqueeze(-1))
+        keys = window.state.keys
+        _rename(out, keys)
+        out.set(keys.drop_span, span.unsqueeze(-1))
+        out.set(keys.frame_dropped, dropped.unsqueeze(-1))
         if window.mask is not None:
-            out.set(window.state.mask_key, window.mask)
+            out.set(keys.mask, window.mask)
         return out
 
     def _placeholder(self, key, value, index, span, dropped):
@@ -231,14 +241,29 @@ class FrameDropStorage(TensorStorage):
         nxt, next_dropped = window.state.next_dropped(window.index)
         next_span = torch.where(next_dropped, window.drop_span + 1, torch.zeros_like(window.drop_span))
         for key in self.observation_keys:
-            next_key = ("next", key) if isinstance(key, str) else ("next", *key)
+            next_key = _next(key)
             frame = self._placeholder(key, held.get(key), nxt, next_span, next_dropped)
             cond = next_dropped.view(next_dropped.shape + (1,) * (frame.ndim - next_dropped.ndim))
             out.set(next_key, torch.where(cond, frame, out.get(next_key)))
-        out.set(("next", "drop_span"), next_span.unsqueeze(-1))
-        out.set(("next", "frame_dropped"), next_dropped.unsqueeze(-1))
+        keys = window.state.keys
+        out.set(_next(keys.drop_span), next_span.unsqueeze(-1))
+        out.set(_next(keys.frame_dropped), next_dropped.unsqueeze(-1))
 
     def __getstate__(self):
         state = super().__getstate__()
         state["_pending"] = None
         return state
+
+
+def _rename(out: TensorDictBase, keys: SampleKeys) -> None:
+    """Give the read's ``"observation"`` / ``"return_to_go"`` / ``"action"`` entries (and their
+    ``("next", ...)`` twins) the names of ``keys``."""
+    for old, new in keys.renames().items():
+        if out.get(old, None) is None:
+            raise KeyError(
+                f"set_keys({old}={new!r}) renames the sample's {old!r} entry, but the read has none "
+                f"(keys: {sorted(map(str, out.keys(True, True)))})"
+            )
+        out.rename_key_(old, new)
+        if out.get(_next(old), None) is not None:
+            out.rename_key_(_next(old), _next(new))
