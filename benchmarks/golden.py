@@ -136,6 +136,9 @@ def compare(ref: dict, new: dict, added: list = None) -> list:
                 diffs.append(f"{run}/{f}: only in {'recorded' if f not in b else 'new'} files")
                 continue
             for key in sorted(set(a[f]) | set(b[f])):
+                if key not in a[f] and added is not None:  # a new entry (e.g. a new stats field)
+                    added.append(f"{run}/{f}{key}")
+                    continue
                 if a[f].get(key) != b[f].get(key):
                     diffs.append(f"{run}/{f}{key}: {a[f].get(key)} -> {b[f].get(key)}")
     return diffs
@@ -165,7 +168,7 @@ def main(argv=None) -> int:
     for d in diffs[:50]:
         print("DIFF", d)
     if added:
-        print(f"new files (not in the record, not compared): {', '.join(added)}")
+        print(f"new files / entries (not in the record, not compared): {', '.join(added)}")
     n = sum(len(t) for r in runs.values() for t in r.values())
     print(f"{len(diffs)} differences in {len(runs)} runs ({n} entries)")
     return 1 if diffs else 0

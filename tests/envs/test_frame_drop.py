@@ -199,13 +199,22 @@ def test_empirical_bernoulli_rate():
 
 # -- RNG design ------------------------------------------------------------------------------
 def test_global_rng_untouched():
-    state = torch.random.get_rng_state()
+    # draws never touch the global RNG; seed=None takes one value from it, at construction
     for seed in (None, 4):
+        before = torch.random.get_rng_state()
         env = counting([5, 8], [2], drop_rate=0.5, seed=seed)
+        if seed is None:  # exactly one int64 draw
+            after = torch.random.get_rng_state()
+            torch.random.set_rng_state(before)
+            assert env.transform.seed == int(torch.empty((), dtype=torch.int64).random_().item())
+            assert torch.equal(after, torch.random.get_rng_state())
+        else:
+            assert torch.equal(before, torch.random.get_rng_state())
+        state = torch.random.get_rng_state()
         rollout(env, 20)
         env.set_seed(3)
         rollout(env, 20)
-    assert torch.equal(state, torch.random.get_rng_state())
+        assert torch.equal(state, torch.random.get_rng_state())
 
 
 def test_stream_ids_make_episodes_independent_of_batching():

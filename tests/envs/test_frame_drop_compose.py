@@ -153,6 +153,15 @@ CASES = [(name, where) for name in OTHERS for where in ("before", "after")]
 @pytest.mark.parametrize("kind", ["single", "batched", "serial", "parallel"])
 @pytest.mark.parametrize("name,where", CASES, ids=[f"{n}-{w}" for n, w in CASES])
 def test_compose(kind, name, where):
+    if (name, where) == ("CatFramesNewKey", "before"):
+        # the stacked copy would be built from true frames: refused (tests/envs/test_placement.py)
+        with pytest.raises(ValueError, match=r"placed after CatFrames\(in_keys=\['observation'\] -> out_keys=\['stacked'\]\)"):
+            env = make_env(kind, name, where)
+            try:
+                env.reset()
+            finally:
+                env.close()
+        return
     env = make_env(kind, name, where)
     ref_env = make_env(kind, name, where, with_drop=False)
     try:

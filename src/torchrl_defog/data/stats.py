@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
-from typing import Any, Sequence
+from typing import Any, Optional, Sequence
 
 import torch
 from tensordict import TensorDict
@@ -10,6 +10,9 @@ from tensordict import TensorDict
 __all__ = ["DatasetStats"]
 
 _TENSOR_FIELDS = ("obs_mean", "obs_std", "action_low", "action_high")
+#: Optional fields: ``to_dict`` leaves them out while they are ``None`` (so the stats of a run that
+#: records none are the same dict as before they existed), ``from_dict`` defaults them to ``None``.
+_OPTIONAL_FIELDS = ("ref_min_score", "ref_max_score")
 
 
 @dataclass
@@ -19,8 +22,12 @@ class DatasetStats:
     The observation mean/std are taken over the dataset's real transitions (the ``"observation"``
     rows of the flat TED TensorDict; padding added later by samplers never enters). ``obs_std`` is
     floored at ``eps`` so constant features do not divide by zero. Return statistics are over the
-    undiscounted episode returns. ``to_dict`` / ``state_dict`` give plain Python values that fit in
-    a ``torch.save`` checkpoint or JSON; ``from_dict`` / ``load_state_dict`` invert them.
+    undiscounted episode returns. ``ref_min_score`` / ``ref_max_score`` are the dataset's reference
+    returns for normalised scores when a run records them (``None``: not recorded; ``defog eval``
+    prefers them to the dataset's metadata and to the env's built-in ones). ``to_dict`` /
+    ``state_dict`` give plain Python values that fit in a ``torch.save`` checkpoint or JSON (the
+    reference returns only when set); ``from_dict`` / ``load_state_dict`` invert them and read
+    dicts written before the reference returns existed.
 
     Examples:
         >>> import torch
@@ -52,6 +59,8 @@ class DatasetStats:
     return_min: float
     return_max: float
     eps: float = 1e-6
+    ref_min_score: Optional[float] = None
+    ref_max_score: Optional[float] = None
 
     @classmethod
     def from_dataset(
@@ -124,6 +133,8 @@ class DatasetStats:
         out = {}
         for f in fields(self):
             v = getattr(self, f.name)
+            if v is None and f.name in _OPTIONAL_FIELDS:
+                continue
             out[f.name] = v.tolist() if isinstance(v, torch.Tensor) else v
         return out
 
@@ -132,7 +143,7 @@ class DatasetStats:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "DatasetStats":
         names = {f.name for f in fields(cls)}
-        missing = names - set(d) - {"eps"}
+        missing = names - set(d) - {"eps", *_OPTIONAL_FIELDS}
         if missing:
             raise KeyError(f"DatasetStats.from_dict: missing keys {sorted(missing)}")
         kw = {k: d[k] for k in names if k in d}

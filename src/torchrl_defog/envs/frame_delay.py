@@ -8,6 +8,8 @@ from tensordict import NestedKey, TensorDictBase, unravel_key
 from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import Transform
 
+from ._frame_drop_placement import check_placement
+
 __all__ = ["FrameDelayTransform"]
 
 _NEVER = torch.iinfo(torch.int64).max // 4
@@ -32,6 +34,12 @@ class FrameDelayTransform(Transform):
     tensordict: use it on one env or outside a batched env (``TransformedEnv(SerialEnv(...),
     t)``), and step from the env's own outputs.
 
+    Place it as :class:`~torchrl_defog.envs.FrameDropTransform` (right after ``TargetReturn`` in a
+    TorchRL Decision Transformer pipeline, before ``UnsqueezeTransform`` / ``CatFrames``): after a
+    transform that derives new entries from its ``in_keys`` it raises a
+    :class:`~torchrl_defog.envs.frame_drop.FrameDropPlacementError` (a ``ValueError``), when
+    attached or at the first reset.
+
     Args:
         max_delay (int): largest delay; delays are uniform on ``0..max_delay`` unless
             ``delay_probs`` is given.
@@ -43,8 +51,8 @@ class FrameDelayTransform(Transform):
         delays (sequence of int, optional): the delay of frame ``t`` of every episode (a
             recorded trace, or a test); draws are then not used. Frames past its end are on time.
         drop_span_key, dropped_key: output keys (span, and ``span > 0``).
-        seed (int): seed of the delay / drop draws (a ``torch.Generator``; ``env.set_seed``
-            does not reach it).
+        seed (int): seed of the delay / drop draws (a ``torch.Generator`` of its own; neither
+            ``torch.manual_seed`` nor ``env.set_seed`` reaches it). Defaults to 0.
 
     Examples:
         >>> import torch
@@ -86,6 +94,18 @@ class FrameDelayTransform(Transform):
         self.generator = torch.Generator().manual_seed(int(seed))
         self._hist = None
 
+    # -- placement ----------------------------------------------------------------------------
+    def set_container(self, container) -> None:
+        super().set_container(container)
+        # refuse a place after a transform deriving new entries from the delayed ones (they would
+        # be built from on-time frames); checked again at the first reset after a chain change
+        self.__dict__["_placement_ok"] = False
+        self.__dict__["_placement_ok"] = check_placement(self)
+
+    def empty_cache(self) -> None:
+        self.__dict__["_placement_ok"] = False
+        super().empty_cache()
+
     # -- specs --------------------------------------------------------------------------------
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         scalar = (*observation_spec.shape, 1)
@@ -111,6 +131,8 @@ class FrameDelayTransform(Transform):
         return d
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        if not self.__dict__.get("_placement_ok"):
+            self.__dict__["_placement_ok"] = check_placement(self)
         shape = tensordict_reset.batch_size
         n = shape.numel()
         H = self.max_delay + 1

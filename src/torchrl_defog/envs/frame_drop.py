@@ -1,7 +1,6 @@
 """FrameDropTransform: the Random Dropping MDP of the paper (section 3.1) as a TorchRL transform."""
 from __future__ import annotations
 
-import secrets
 from collections.abc import Sequence
 from typing import Optional, Union
 
@@ -13,10 +12,11 @@ from torchrl.envs.transforms import Compose
 
 from ..drop import DropProcess
 from ._frame_drop_config import check_max_drop_span, check_reset_keys, resolve_processes
+from ._frame_drop_placement import FrameDropPlacementError, check_placement
 from ._frame_drop_specs import _COUNTER_KEY, _SPAN_KEY, added_specs, check_in_keys, held_layout
 from ._frame_drop_streams import _EPISODE_SHIFT, _DropSeedHook, _DropStreams, _to_float32
 
-__all__ = ["FrameDropTransform"]
+__all__ = ["FrameDropTransform", "FrameDropPlacementError"]
 
 
 class FrameDropTransform(_DropStreams, Transform):
@@ -55,13 +55,17 @@ class FrameDropTransform(_DropStreams, Transform):
         max_drop_span (int, optional): clamps the *reported* drop span to this value (the
             hold itself is unaffected). A model embeds the span with a finite table
             (``nn.Embedding(max_drop_span + 1, h)``); an unbounded span would index past it.
-        seed (int, optional): seed of the drop streams. ``None`` draws one from OS entropy (not
-            from torch). ``env.set_seed(s)`` re-seeds the streams with ``s``.
+        seed (int, optional): seed of the drop streams. ``None`` draws one from torch's default
+            generator, once, at construction (``torch.empty((), dtype=torch.int64).random_()``,
+            as TorchRL's own envs draw a missing seed), so ``torch.manual_seed(s)`` before
+            building the transform fixes its drops; an explicit ``seed`` keeps its own streams
+            whatever the torch RNG. ``env.set_seed(s)`` re-seeds the streams with ``s``.
         stream_ids (sequence of int, optional): one drop-stream id per sub-env (see "Random
             streams"). Defaults to the sub-env's flat batch index.
 
     Random streams:
-        Draws never use the global torch RNG. The draw of step ``c`` of sub-env ``i`` is
+        Draws never use the global torch RNG (only ``seed=None`` takes one value from it, at
+        construction). The draw of step ``c`` of sub-env ``i`` is
         ``counter_uniform(seed, stream_i, c)`` (:func:`torchrl_defog.drop.counter_uniform`), a
         pure function of its arguments, so a sub-env's drops do not depend on how many envs are
         batched together or in which order. ``c`` is a per-sub-env draw counter kept in the env
@@ -90,8 +94,34 @@ class FrameDropTransform(_DropStreams, Transform):
         streams **all workers draw the same stream and drop in lockstep**. Call
         ``env.set_seed(s)`` on the batched env (TorchRL gives each worker its own seed, and this
         transform follows it), or give each worker its own ``seed`` / ``stream_ids`` (e.g.
-        through ``create_env_kwargs``). ``seed=None`` draws a fresh seed per copy (independent
-        but not reproducible).
+        through ``create_env_kwargs``). ``seed=None`` does not help there: each worker draws
+        from its own process's torch generator, which starts alike in every worker (``fork``
+        copies the parent's state, ``spawn`` starts from torch's default seed).
+
+    Placement:
+        Place it after the transforms that produce the entries it holds and *before* any
+        transform that derives new entries from them. In TorchRL's Decision Transformer pipeline
+        (``sota-implementations/decision_transformer``: ``RewardScaling``,
+        ``TargetReturn(mode="reduce")``, ``TensorDictPrimer``, ``DoubleToFloat``,
+        ``ObservationNorm``, ``UnsqueezeTransform(-2, in_keys=[observation, action,
+        return_to_go], out_keys=[*_cat])``, ``CatFrames(dim=-2, in_keys=[*_cat])``) put it right
+        after ``TargetReturn``, with ``in_keys=["observation", "return_to_go"]`` (anywhere
+        before ``UnsqueezeTransform`` is equivalent: the transforms in between rewrite keys in
+        place). The ``*_cat`` windows are then built from the held frames.
+
+        Placed after a transform whose ``in_keys`` meet its ``in_keys`` and whose ``out_keys``
+        differ (``UnsqueezeTransform`` / ``CatFrames`` to ``*_cat``, any derived copy), it would
+        run and drop frames while the derived entries the policy reads stay true: the policy
+        would never see a drop. That placement raises a
+        :class:`~torchrl_defog.envs.frame_drop.FrameDropPlacementError` (a ``ValueError``) naming
+        the earlier transform (class, ``in_keys -> out_keys``) and where to put this one: when it
+        is attached (``TransformedEnv``, ``append_transform``, ``Compose``), or, if the chain
+        changes later (``insert_transform``) or the earlier keys are not known yet, at the first
+        reset (or spec query). Allowed before it: in-place transforms (``out_keys == in_keys``:
+        ``DoubleToFloat``, ``ObservationNorm``, in-place ``CatFrames``), derived entries that it
+        holds too, and plain copies (``RenameTransform(..., create_copy=True)``), which keep the
+        true value on purpose. Transforms inside the sub-envs of a batched base env are not
+        inspected.
 
     Return-to-go:
         The return-to-go an agent sees under frame dropping is the one of the last delivered
@@ -163,6 +193,20 @@ class FrameDropTransform(_DropStreams, Transform):
         >>> dropped = data["next", "frame_dropped"].squeeze(-1)
         >>> bool(dropped.any()), bool((data["next", "observation"][dropped] == data["observation"][dropped]).all())
         (True, True)
+        >>> # after a transform that derives a window from the observation it is refused
+        >>> from torchrl.envs import UnsqueezeTransform
+        >>> env = TransformedEnv(GymEnv("Pendulum-v1"),
+        ...                      UnsqueezeTransform(-2, in_keys=["observation"], out_keys=["observation_cat"]))
+        >>> try:
+        ...     env.append_transform(FrameDropTransform(0.5, seed=0))
+        ... except ValueError as err:
+        ...     print(err)
+        FrameDropTransform(in_keys=['observation']) is placed after UnsqueezeTransform(in_keys=['observation'] -> out_keys=['observation_cat']), which derives 'observation_cat' from 'observation': ... place FrameDropTransform before UnsqueezeTransform (in a TorchRL Decision Transformer pipeline: right after TargetReturn, before UnsqueezeTransform and CatFrames)
+        >>> # seed=None draws the seed from torch's default generator: torch.manual_seed fixes it
+        >>> _ = torch.manual_seed(0); a = FrameDropTransform(0.5)
+        >>> _ = torch.manual_seed(0); b = FrameDropTransform(0.5)
+        >>> a.seed == b.seed
+        True
     """
 
     def __init__(
@@ -194,7 +238,9 @@ class FrameDropTransform(_DropStreams, Transform):
         self._counter_key = _COUNTER_KEY
         self._batch_shape: Optional[torch.Size] = None
         self.stream_ids = stream_ids
-        self.reseed(secrets.randbits(62) if seed is None else seed)
+        if seed is None:  # from torch's default generator, as TorchRL's own envs draw theirs
+            seed = int(torch.empty((), dtype=torch.int64).random_().item())
+        self.reseed(seed)
 
     # -- configuration (the stream state: seed, stream ids, batch shape, draws: _DropStreams) --
     _resolve_processes = staticmethod(resolve_processes)
@@ -210,7 +256,8 @@ class FrameDropTransform(_DropStreams, Transform):
         env below reads as step inputs (its state spec, e.g. the ``return_to_go`` of a
         ``TargetReturn``), so that they can be restored before its step."""
         pairs = self.__dict__.get("_pairs")
-        if pairs is None:
+        if pairs is None:  # first use, or the chain changed (empty_cache): check the placement again
+            check_placement(self)
             parent = self.parent
             state_spec = parent.full_state_spec if parent is not None else None
             pairs = held_layout(self.in_keys, state_spec)
@@ -265,6 +312,9 @@ class FrameDropTransform(_DropStreams, Transform):
             obs_spec = parent.full_observation_spec
             self._check_in_keys(obs_spec)
             self._set_batch_shape(torch.Size(obs_spec.shape))
+        # refuse a place after a transform deriving new entries from the held ones; in a Compose
+        # not yet attached only the earlier siblings are known: checked again on first use
+        check_placement(self)
 
     # -- reset ------------------------------------------------------------------------------
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:

@@ -1,4 +1,11 @@
-"""``defog eval``: return versus test drop rate for one or more checkpoints."""
+"""``defog eval``: return versus test drop rate for one or more checkpoints.
+
+Normalised scores use the reference returns of the dataset each checkpoint was trained on when it
+has them (``ref_min_score`` / ``ref_max_score``, as Minari hub datasets do), else the env's
+built-in ones (D4RL; random / human for Atari); one line per checkpoint says which, and the sweep
+JSON records it (``ref_source``). With neither, a warning is printed and normalised scores are NaN
+(``-`` in the table). See :func:`reference_scores`.
+"""
 from __future__ import annotations
 
 import argparse
@@ -25,6 +32,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=None,
                    help="processes stepping the envs (default: as many as measured faster; same results for any N)")
     p.add_argument("--device", default="cpu", help="where the policies run (cpu, cuda, cuda:N, auto)")
+    p.add_argument("--download", action="store_true",
+                   help="fetch a checkpoint's Minari dataset from the server when it is not on this machine "
+                        "(to normalise with its reference returns)")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -75,9 +85,58 @@ def check_agent_env(agent, env: str) -> None:
         )
 
 
+def reference_scores(agent, env: str, *, download: bool = False):
+    """The reference returns to normalise ``agent``'s returns in ``env`` with, in this order:
+
+    1. those the checkpoint records (``agent.stats.ref_min_score`` / ``ref_max_score``);
+    2. the ``ref_min_score`` / ``ref_max_score`` of the checkpoint's dataset (``cfg.dataset_id``
+       under ``cfg.dataset_root``), when it is on this machine (``download=True``: fetched when
+       it is not) and ``env`` is the env it was recorded on;
+    3. the env's built-in ones (:meth:`~torchrl_defog.eval.sweep.ReferenceScores.builtin`), with
+       a note saying why not the dataset's;
+    4. none (``source="none"``): normalised scores are NaN.
+
+    Raises :class:`~torchrl_defog.data.minari.DownloadError` when ``download=True`` and the
+    dataset can be neither found nor fetched.
+    """
+    from ..data.minari import dataset_info, resolve_dataset_path
+    from ..families import family_for
+    from .sweep import ReferenceScores, _usable
+
+    cfg, stats = agent.cfg, agent.stats
+    spec = family_for(env).env_entry(env)
+    ds = cfg.dataset_id
+    source = f"dataset:{ds}"
+    lo, hi = getattr(stats, "ref_min_score", None), getattr(stats, "ref_max_score", None)
+    try:
+        trained_env_id = family_for(cfg.env).env_entry(cfg.env).env_id
+    except ValueError:
+        trained_env_id = None
+    if _usable(lo, hi) and trained_env_id in (None, spec.env_id):
+        return ReferenceScores(float(lo), float(hi), source)
+    try:
+        info = dataset_info(resolve_dataset_path(ds, root=cfg.dataset_root, download=download))
+    except FileNotFoundError:
+        hint = "" if download or ds.startswith("defog/") else " (`defog eval --download` fetches a hub dataset)"
+        note = f"dataset {ds!r} is not on this machine{hint}"
+    except (ValueError, NotImplementedError) as err:  # DatasetError: damaged metadata
+        note = f"dataset {ds!r} cannot be read ({' '.join(str(err).split())[:200]})"
+    else:
+        recorded_on = info.env_id or trained_env_id
+        if recorded_on not in (None, spec.env_id):
+            note = f"dataset {ds!r} was recorded on {recorded_on!r}, not {spec.env_id!r}"
+        elif _usable(info.ref_min_score, info.ref_max_score):
+            return ReferenceScores(float(info.ref_min_score), float(info.ref_max_score), source)
+        elif info.ref_min_score is None or info.ref_max_score is None:
+            note = f"dataset {ds!r} has no ref_min_score/ref_max_score"
+        else:
+            note = f"dataset {ds!r} has unusable reference returns ({info.ref_min_score!r}, {info.ref_max_score!r})"
+    return ReferenceScores.builtin(spec.name, spec.ref_min_score, spec.ref_max_score, note)
+
+
 def evaluate_checkpoints(specs, *, drop_rates, episodes, max_steps, seed, target_return, out, progress=True,
-                         markov=None, env=None, workers=None, device="cpu"):
-    from ..trainers.recipe import load_agent
+                         markov=None, env=None, workers=None, device="cpu", download=False):
+    from ..agents import load_agent
     from .plot import plot_drop_curves
     from .sweep import evaluate_drop_rates
 
@@ -92,12 +151,17 @@ def evaluate_checkpoints(specs, *, drop_rates, episodes, max_steps, seed, target
             agent.policy.to(resolve_device(str(device)))
         agent_env = env or agent.cfg.env
         check_agent_env(agent, agent_env)
+        ref = reference_scores(agent, agent_env, download=download)
+        if ref.source == "none":
+            print(f"defog eval: warning: {agent.name}: {ref.describe()}", file=sys.stderr)
+        else:
+            print(f"{agent.name}: {ref.describe()}")
         rates = list(agent.cfg.eval_drop_rates) if drop_rates is None else drop_rates
         conds = rates if markov is None else [markov_with_rate(r, markov) for r in rates]
         sweep = evaluate_drop_rates(
             agent.inference, agent_env, drop_rates=conds, episodes=episodes, seed=seed,
             target_return=target_return or agent.cfg.target_return, max_steps=max_steps,
-            agent=agent.name, progress=progress, workers=workers,
+            agent=agent.name, progress=progress, workers=workers, reference=ref,
         )
         stem = agent.name.replace("/", "_")
         sweep.to_json(out / f"{stem}.json")
@@ -109,20 +173,27 @@ def evaluate_checkpoints(specs, *, drop_rates, episodes, max_steps, seed, target
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..data.minari import DownloadError
+
     try:
         rates = None if args.drop_rates is None else parse_rates(args.drop_rates)
         sweeps, png = evaluate_checkpoints(
             args.checkpoints, drop_rates=rates, episodes=args.episodes, max_steps=args.max_steps,
             seed=args.seed, target_return=args.target_return, out=args.out,
             progress=not args.no_progress, markov=None if args.markov is None else float(args.markov),
-            env=args.env, workers=args.workers, device=args.device,
+            env=args.env, workers=args.workers, device=args.device, download=args.download,
         )
-    except (ValueError, FileNotFoundError) as err:
+    except (ValueError, FileNotFoundError, DownloadError) as err:
         print(f"defog eval: error: {err}", file=sys.stderr)
         return 2
     print(format_matrix(sweeps) if len(sweeps) > 1 else format_table(sweeps[0].summary()))
     print(f"plot: {png}")
     return 0
+
+
+def _norm(x: float) -> str:
+    """A normalised score for the tables: ``-`` when there is none (NaN)."""
+    return "-" if x != x else f"{x:.1f}"
 
 
 def format_matrix(sweeps) -> str:
@@ -136,7 +207,7 @@ def format_matrix(sweeps) -> str:
         cells = []
         for summ in summaries:
             r = summ.get(c)
-            cells.append("-" if r is None else f"{r['return_mean']:.0f} ({r['normalized_mean']:.1f})")
+            cells.append("-" if r is None else f"{r['return_mean']:.0f} ({_norm(r['normalized_mean'])})")
         lines.append(f"{c:>6}" + "".join(f"{x:>{max(w, 16)}}" for x in cells))
     return "\n".join(lines)
 
@@ -147,6 +218,7 @@ def format_table(rows) -> str:
     lines = [head]
     for r in rows:
         lines.append(
-            f"{r['agent']:<{w}}{r['condition']:>6}{r['return_mean']:>10.1f}{r['return_sem']:>9.1f}{r['normalized_mean']:>8.1f}"
+            f"{r['agent']:<{w}}{r['condition']:>6}{r['return_mean']:>10.1f}{r['return_sem']:>9.1f}"
+            f"{_norm(r['normalized_mean']):>8}"
         )
     return "\n".join(lines)

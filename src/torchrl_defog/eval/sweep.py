@@ -12,6 +12,11 @@ own drop rate and its own drop stream. Unlike the authors' evaluation:
 
 Episode ``e`` starts from the same initial state (env seed ``seed + e``) under every drop
 condition, so curves compare like with like.
+
+Normalised scores are ``100 * (R - ref_min_score) / (ref_max_score - ref_min_score)`` with the
+:class:`ReferenceScores` the sweep is given (``defog eval``: the dataset's own, see
+``eval_cmd.reference_scores``), by default the env's built-in ones (D4RL for MuJoCo, random /
+human for Atari); the sweep records which (``ref_source``). Without reference returns they are NaN.
 """
 from __future__ import annotations
 
@@ -27,7 +32,7 @@ import torch
 
 from ..drop import DropProcess, as_drop_process
 
-__all__ = ["evaluate_drop_rates", "DropRateSweep", "make_eval_env", "condition_key"]
+__all__ = ["evaluate_drop_rates", "DropRateSweep", "ReferenceScores", "make_eval_env", "condition_key"]
 
 DEFAULT_DROP_RATES = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
 
@@ -45,6 +50,49 @@ def _label(process: DropProcess) -> str:
     return repr(process)
 
 
+def _usable(lo, hi) -> bool:
+    return (lo is not None and hi is not None and math.isfinite(lo) and math.isfinite(hi)
+            and float(lo) != float(hi))
+
+
+@dataclass(frozen=True)
+class ReferenceScores:
+    """The reference returns normalised scores are computed with, and where they come from.
+
+    ``source`` is ``"dataset:<id>"`` (the dataset's ``ref_min_score`` / ``ref_max_score``),
+    ``"builtin:<env>"`` (the env registry's) or ``"none"`` (no usable pair: normalised scores are
+    NaN); ``note`` says why a dataset's own were not used.
+
+    Examples:
+        >>> ReferenceScores(0.0, 10.0, "dataset:mujoco/hopper/medium-v0").describe()
+        "normalised with the reference returns of dataset 'mujoco/hopper/medium-v0' (ref_min_score 0, ref_max_score 10)"
+        >>> ReferenceScores.builtin("hopper", None, None).source
+        'none'
+    """
+
+    ref_min_score: Optional[float]
+    ref_max_score: Optional[float]
+    source: str
+    note: str = ""
+
+    @classmethod
+    def builtin(cls, env: str, ref_min_score, ref_max_score, note: str = "") -> "ReferenceScores":
+        """The env's built-in pair, or ``source="none"`` when it has no usable one."""
+        if _usable(ref_min_score, ref_max_score):
+            return cls(float(ref_min_score), float(ref_max_score), f"builtin:{env}", note)
+        return cls(None, None, "none", note or f"env {env!r} has no built-in reference returns")
+
+    def describe(self) -> str:
+        """One line: which reference returns, and why."""
+        why = f": {self.note}" if self.note else ""
+        if self.source == "none":
+            return f"no reference returns{f' ({self.note})' if self.note else ''}: normalised scores are NaN"
+        kind, _, name = self.source.partition(":")
+        what = f"dataset {name!r}" if kind == "dataset" else name
+        return (f"normalised with the {'built-in ' if kind == 'builtin' else ''}reference returns of {what} "
+                f"(ref_min_score {self.ref_min_score:g}, ref_max_score {self.ref_max_score:g}){why}")
+
+
 @dataclass
 class DropRateSweep:
     """Per-episode results of a sweep, with summaries per drop condition."""
@@ -56,9 +104,12 @@ class DropRateSweep:
     episodes: List[dict] = field(default_factory=list)
     ref_min_score: Optional[float] = None
     ref_max_score: Optional[float] = None
+    #: where the reference returns come from (:class:`ReferenceScores`; None in older JSON files)
+    ref_source: Optional[str] = None
 
     def normalise(self, ret: float) -> float:
-        if self.ref_min_score is None or self.ref_max_score is None:
+        """The normalised score of return ``ret`` (NaN without usable reference returns)."""
+        if not _usable(self.ref_min_score, self.ref_max_score):
             return math.nan
         return 100.0 * (ret - self.ref_min_score) / (self.ref_max_score - self.ref_min_score)
 
@@ -85,7 +136,7 @@ class DropRateSweep:
                 "return_sem": std / math.sqrt(n) if n > 1 else 0.0,
                 "normalized_mean": self.normalise(mean),
                 "normalized_sem": (100.0 * std / math.sqrt(n) / (self.ref_max_score - self.ref_min_score))
-                if (n > 1 and self.ref_max_score is not None) else math.nan,
+                if (n > 1 and _usable(self.ref_min_score, self.ref_max_score)) else math.nan,
                 "length_mean": float(sum(e["length"] for e in eps) / n),
             })
         return rows
@@ -94,7 +145,7 @@ class DropRateSweep:
     def to_json(self, path: Union[str, Path]) -> Path:
         """Write the sweep atomically (temp file, fsync, rename): a killed writer leaves either
         the previous file or none, never half a sweep."""
-        from ..trainers.checkpoint import atomic_write_text
+        from ..io import atomic_write_text
 
         return atomic_write_text(path, json.dumps({**asdict(self), "summary": self.summary()}, indent=2))
 
@@ -191,6 +242,7 @@ def evaluate_drop_rates(
     env_factory: Optional[Callable] = None,
     workers: Optional[int] = None,
     device=None,
+    reference: Optional[ReferenceScores] = None,
 ) -> DropRateSweep:
     """Evaluate ``policy`` at every test drop rate, ``episodes`` episodes each.
 
@@ -214,9 +266,11 @@ def evaluate_drop_rates(
             for every value.
         device: where the policy runs (default: the device of its parameters, CPU if it has
             none); each step copies the env's data there and the actions back, once.
+        reference: the reference returns of the normalised scores (e.g. the dataset's; default:
+            the env's built-in ones, :meth:`ReferenceScores.builtin`); recorded in the sweep.
 
     Returns:
-        a :class:`DropRateSweep` with raw and D4RL-normalised returns.
+        a :class:`DropRateSweep` with raw and normalised returns (NaN without reference returns).
 
     Examples:
         >>> import torch
@@ -241,9 +295,12 @@ def evaluate_drop_rates(
         env_factory = family.env_factory(env)
     processes = [p if isinstance(p, DropProcess) else as_drop_process(p) for p in drop_rates]
     jobs = [(ci, e) for ci in range(len(processes)) for e in range(int(episodes))]
+    if reference is None:
+        reference = ReferenceScores.builtin(spec.name, spec.ref_min_score, spec.ref_max_score)
     sweep = DropRateSweep(
         env=spec.name, agent=agent, seed=int(seed), target_return=float(target_return),
-        ref_min_score=spec.ref_min_score, ref_max_score=spec.ref_max_score,
+        ref_min_score=reference.ref_min_score, ref_max_score=reference.ref_max_score,
+        ref_source=reference.source,
     )
     if hasattr(policy, "eval"):
         policy.eval()

@@ -51,6 +51,9 @@ class MuJoCoFamily(EnvFamily):
         data = load_dataset(cfg.dataset_id, root=cfg.dataset_root, env=cfg.env if self.owns(cfg.env) else None)
         info = dataset_info(cfg.dataset_id, root=cfg.dataset_root)
         stats = DatasetStats.from_dataset(data, info=info)  # action bounds from the action space
+        # the dataset's own reference returns travel with the checkpoint (defog eval normalises with them)
+        stats.ref_min_score = getattr(info, "ref_min_score", None)
+        stats.ref_max_score = getattr(info, "ref_max_score", None)
         return data, stats, info
 
     def model_kwargs(self, cfg, stats) -> dict:

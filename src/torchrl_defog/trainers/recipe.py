@@ -224,7 +224,7 @@ def _train_run(cfg: RunConfig, out_dir: Union[str, Path], *, resume: bool, progr
         stage.register(trainer, run, start=ends[i - 1] if i else 0)
     trainer.register_hook(LogHook(run.logger, cfg.log_every))
     if cfg.eval_every and dist.is_main:
-        trainer.register_hook(EvalHook(_periodic_eval(cfg, method, run.policy), cfg.eval_every, run.policy, run.logger))
+        trainer.register_hook(EvalHook(_periodic_eval(cfg, method, run.policy, run.stats), cfg.eval_every, run.policy, run.logger))
     trainer.register_hook(CheckpointHook(ckpt_path, cfg.checkpoint_every, extra=payload, enabled=dist.is_main))
 
     paths = run_trainer(trainer, cfg, out_dir, ckpt_path, resume=resume, write_config=dist.is_main)
@@ -254,14 +254,19 @@ def _snapshot_op(out_dir: Path, payload, at_step: int, stage_name: str, names, e
     return snapshot
 
 
-def _periodic_eval(cfg: RunConfig, method, policy):
+def _periodic_eval(cfg: RunConfig, method, policy, stats):
     from ..eval import evaluate_drop_rates
+    from ..eval.sweep import ReferenceScores, _usable
+
+    lo, hi = getattr(stats, "ref_min_score", None), getattr(stats, "ref_max_score", None)
+    # the dataset's own reference returns when it has them (as defog eval), else the env's
+    reference = ReferenceScores(float(lo), float(hi), f"dataset:{cfg.dataset_id}") if _usable(lo, hi) else None
 
     def periodic_eval(tr):
         sweep = evaluate_drop_rates(
             method.inference_policy(cfg, policy), cfg.env, drop_rates=[0.0], episodes=cfg.eval_episodes,
             seed=cfg.seed + 10_000, target_return=cfg.target_return, max_steps=cfg.eval_max_steps,
-            progress=False, agent=cfg.method,
+            progress=False, agent=cfg.method, reference=reference,
         )
         row = sweep.summary()[0]
         return {"return": row["return_mean"], "normalized": row["normalized_mean"]}

@@ -49,7 +49,26 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_config_arguments(p)
     p.add_argument("--out", required=False, default=None, help="run directory")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    p.add_argument("--download", action="store_true",
+                   help="fetch the dataset (--dataset, a Minari hub id such as mujoco/hopper/medium-v0) from "
+                        "the Minari server into --dataset-root first, unless it is there")
     p.add_argument("--no-progress", action="store_true")
+
+
+def fetch_dataset(cfg) -> None:
+    """``--download``: make sure ``cfg``'s dataset is under its root, fetching it from the Minari
+    server when it is not (:func:`~torchrl_defog.data.minari.download_dataset`: one line and no
+    retries when offline). A command-line flag, not a :class:`RunConfig` field (the run does not
+    depend on how its dataset arrived); refused under ``torchrun`` (every rank would fetch it):
+    download first, then launch."""
+    import os
+
+    from ..data.minari import resolve_dataset_path
+
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        raise ValueError("--download is refused under torchrun (every process would fetch the dataset): run "
+                         "`defog train --download ...` once without torchrun, or `minari download ID`, then launch")
+    resolve_dataset_path(cfg.dataset_id, root=cfg.dataset_root, download=True)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -66,11 +85,14 @@ def run(args: argparse.Namespace) -> int:
     if args.out is None:
         print("defog train: error: --out is required", file=sys.stderr)
         return 2
+    from ..data.minari import DownloadError
     from .recipe import train_run
 
     try:
+        if args.download:
+            fetch_dataset(cfg)
         out = train_run(cfg, args.out, resume=args.resume, progress=not args.no_progress)
-    except (ValueError, FileExistsError, FileNotFoundError) as err:
+    except (ValueError, FileExistsError, FileNotFoundError, DownloadError) as err:
         print(f"defog train: error: {err}", file=sys.stderr)
         return 2
     if out.get("interrupted"):
