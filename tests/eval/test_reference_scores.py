@@ -35,6 +35,8 @@ def _copy(trained, tmp_path, *, dataset_root=None, stats=None):
     ck = load_checkpoint(trained[1]["final"])
     if dataset_root is not None:
         ck["config"]["dataset_root"] = str(dataset_root)
+    for k in ("ref_min_score", "ref_max_score"):  # as a checkpoint that recorded none (older ones)
+        ck["stats"].pop(k, None)
     ck["stats"].update(stats or {})
     return str(save_checkpoint(tmp_path / "final.pt", ck))
 
@@ -52,9 +54,10 @@ def test_train_run_on_a_hub_dataset(trained):
     ck = load_checkpoint(out["final"])
     assert ck["dataset"] == {"id": HUB_ID, "env_id": "Hopper-v5", "level": None}
     data = load_dataset(HUB_ID, root=root / "minari")
-    assert DatasetStats.from_dict(ck["stats"]) == DatasetStats.from_dataset(data, action_low=[-1.0] * 3,
-                                                                              action_high=[1.0] * 3)
-    assert "ref_min_score" not in ck["stats"]  # train_run records none (the stats dict is as before)
+    expected = DatasetStats.from_dataset(data, action_low=[-1.0] * 3, action_high=[1.0] * 3)
+    expected.ref_min_score, expected.ref_max_score = HUB_REFS  # train_run records the dataset's
+    assert DatasetStats.from_dict(ck["stats"]) == expected
+    assert (ck["stats"]["ref_min_score"], ck["stats"]["ref_max_score"]) == HUB_REFS
 
 
 def test_eval_uses_the_datasets_reference_returns(trained, tmp_path, capsys):
