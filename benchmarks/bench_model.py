@@ -244,7 +244,7 @@ def bench_inference(config, repeats, calls):
     cfg = CONFIGS[config]
     torch.manual_seed(0)
     stock = DecisionTransformerInferenceWrapper(stock_policy(False, cfg), inference_context=K).eval()
-    ours = DeFogInferenceWrapper(defog_policy(False, cfg), context_len=K).eval()
+    ours = DeFogInferenceWrapper(defog_policy(False, cfg), inference_context=K).eval()
     ctx = TensorDict({"observation": torch.randn(1, K, OBS), "action": torch.randn(1, K, ACT),
                       "return_to_go": torch.randn(1, K, 1)}, [1])
     t_counter = [0]

@@ -130,7 +130,7 @@ def main(argv=None) -> dict:
     train_steps(loss_module, rb, optimizer, constant, args.finetune_steps, args.grad_clip, "finetune")
 
     # 5. return versus test drop rate, all rates and episodes in one batched env
-    agent = DeFogInferenceWrapper(policy, context_len=args.context_len)
+    agent = DeFogInferenceWrapper(policy, inference_context=args.context_len)
     rates = [float(r) for r in args.eval_rates.split(",")]
     sweep = evaluate_drop_rates(agent, args.env, drop_rates=rates, episodes=args.eval_episodes,
                                 seed=args.seed + 1000, target_return=args.target_return, agent="DeFog")

@@ -93,7 +93,7 @@ def train_steps(loss_module, rb, optimizer, n_steps, grad_clip):
 
 def sweep(policy, args, label):
     rates = [float(r) for r in args.eval_rates.split(",")]
-    s = evaluate_drop_rates(DeFogInferenceWrapper(policy, context_len=args.context_len), args.env,
+    s = evaluate_drop_rates(DeFogInferenceWrapper(policy, inference_context=args.context_len), args.env,
                             drop_rates=rates, episodes=args.eval_episodes, seed=args.seed + 1000,
                             target_return=args.target_return, max_steps=args.max_steps, agent=label,
                             progress=False)

@@ -118,7 +118,7 @@ def test_gaussian_head_matches_policy_distribution():
     from torchrl_defog.modules import DeFogInferenceWrapper, make_defog_policy
 
     ctrl, net = _small_controller("gaussian")
-    wrapper = DeFogInferenceWrapper(make_defog_policy(net), context_len=4)
+    wrapper = DeFogInferenceWrapper(make_defog_policy(net), inference_context=4)
     obs = torch.randn(7, 2, 3)
     spans = torch.tensor([[0, 0], [1, 0], [2, 1], [0, 0], [1, 1], [0, 2], [1, 0]])
     rtg = torch.tensor([[5.0, 6.0]]).expand(7, 2)

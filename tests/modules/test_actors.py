@@ -112,3 +112,48 @@ def test_tiny_model_overfits_tiny_dataset():
         torch.nn.utils.clip_grad_norm_(policy.parameters(), 0.25)
         opt.step()
     assert loss.item() < first / 10, (first, loss.item())
+
+
+def test_policy_safe_and_distribution_kwargs():
+    from torchrl.data import Bounded
+
+    spec = Bounded(-2.0, 2.0, shape=(ACT,))
+    det = make_defog_policy(DeFogActor(OBS, ACT, tiny_config()), spec)
+    gauss = make_defog_policy(OnlineDeFogActor(OBS, ACT, tiny_config()))
+    # defaults unchanged (checkpoints and golden runs): TorchRL's dt / odt script keywords
+    assert set(det.module[1].distribution_kwargs) == {"low", "high"} and not det.module[1].safe
+    assert {k: float(v) for k, v in gauss.module[1].distribution_kwargs.items()} == {
+        "low": -1.0, "high": 1.0, "tanh_loc": 0.0, "upscale": 5.0}
+    # updates over the defaults; safe_tanh is TanhDelta's safe
+    det = make_defog_policy(DeFogActor(OBS, ACT, tiny_config()), spec, safe=True,
+                            distribution_kwargs=dict(safe_tanh=False, atol=1e-4))
+    assert det.module[1].safe and det.module[1].distribution_kwargs["safe"] is False
+    assert det.module[1].distribution_kwargs["atol"] == 1e-4 and det.module[1].distribution_kwargs["high"].eq(2).all()
+    gauss = make_defog_policy(OnlineDeFogActor(OBS, ACT, tiny_config()), distribution_kwargs=dict(safe_tanh=False, upscale=2.0))
+    assert gauss.module[1].distribution_kwargs["safe_tanh"] is False and gauss.module[1].distribution_kwargs["upscale"] == 2.0
+    td = batch_td(2)
+    out = det(td.clone())
+    torch.testing.assert_close(out["action"], 2 * torch.tanh(out["param"]))
+    with pytest.raises(ValueError, match="twice"):
+        make_defog_policy(DeFogActor(OBS, ACT, tiny_config()), distribution_kwargs=dict(safe=True, safe_tanh=False))
+
+
+def test_blank_slots_read_as_span_zero_in_training_and_at_one_slot():
+    """Blank slots (observation, action and rtg all zero) get span 0, in forward and forward_at;
+    a slot with one field non-zero is a real step, its span kept."""
+    net = DeFogActor(OBS, ACT, tiny_config(), max_drop_span=4, rtg_scale=1.0).eval()
+    x = inputs(3)
+    x.pop("timestep")
+    x["drop_span"] = x["drop_span"].clamp(min=1)
+    for key in ("observation", "action", "return_to_go"):
+        x[key][:, :2] = 0.0
+    zeroed = dict(x, drop_span=torch.where(torch.arange(K).view(1, K, 1) < 2, 0, x["drop_span"]))
+    torch.testing.assert_close(net(**x), net(**zeroed), rtol=0, atol=0)
+    pos = torch.full((3,), K - 1)
+    torch.testing.assert_close(net.forward_at(**x, position=pos), net(**zeroed)[:, -1], rtol=1e-5, atol=1e-6)
+    net.mask_blank_spans = False
+    assert not torch.allclose(net(**x), net(**zeroed))
+    # one field non-zero: a real step, its span is kept
+    net.mask_blank_spans = True
+    x["action"][:, 0] = 0.5
+    assert not torch.allclose(net(**x)[:, 0], net(**dict(x, drop_span=zeroed["drop_span"]))[:, 0])

@@ -1,61 +1,15 @@
 import pytest
 import torch
 from tensordict import TensorDict
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
-from torchrl.envs import Compose, EnvBase, StepCounter, TargetReturn, TransformedEnv
+from torchrl.envs import Compose, StepCounter, TargetReturn, TransformedEnv
 
 from torchrl_defog.drop import drop_spans
 from torchrl_defog.modules import DeFogActor, DeFogInferenceWrapper, OnlineDeFogActor, make_defog_policy
 
+from ._toy_env import ToyEnv
 from ._tiny import tiny_config
 
 OBS, ACT, K, TARGET = 3, 2, 5, 50.0
-
-
-class ToyEnv(EnvBase):
-    """obs_t = [t, sin(t + 3 i), episode count of sub-env i]; reward 1 + 0.1 * sum(action);
-    sub-env i ends its episodes after ``lengths[i]`` steps (partial resets)."""
-
-    def __init__(self, lengths):
-        super().__init__(batch_size=torch.Size([len(lengths)]))
-        n = len(lengths)
-        self.lengths = torch.tensor(lengths)
-        self.t = torch.zeros(n, dtype=torch.long)
-        self.episode = torch.zeros(n, dtype=torch.long)
-        self.observation_spec = Composite(observation=Unbounded(shape=(n, OBS)), shape=(n,))
-        self.action_spec = Bounded(-1.0, 1.0, shape=(n, ACT))
-        self.reward_spec = Unbounded(shape=(n, 1))
-        self.full_done_spec = Composite(
-            done=Categorical(2, shape=(n, 1), dtype=torch.bool),
-            terminated=Categorical(2, shape=(n, 1), dtype=torch.bool), shape=(n,),
-        )
-
-    @staticmethod
-    def true_obs(t, i, episode):
-        t = torch.as_tensor(t, dtype=torch.float32)
-        return torch.stack([t, torch.sin(t + 3 * i), torch.as_tensor(episode, dtype=torch.float32).expand_as(t)], -1)
-
-    def _out(self):
-        i = torch.arange(self.batch_size[0])
-        done = (self.t >= self.lengths).unsqueeze(-1)
-        return TensorDict({"observation": self.true_obs(self.t, i, self.episode), "done": done,
-                           "terminated": done.clone()}, self.batch_size)
-
-    def _reset(self, td=None, **kw):
-        reset = None if td is None else td.get("_reset", None)
-        reset = torch.ones(self.batch_size, dtype=torch.bool) if reset is None else reset.reshape(-1)
-        self.episode = self.episode + (reset & (self.t > 0)).long()
-        self.t = torch.where(reset, torch.zeros_like(self.t), self.t)
-        return self._out()
-
-    def _step(self, td):
-        self.t = self.t + 1
-        out = self._out()
-        out["reward"] = 1 + 0.1 * td["action"].sum(-1, keepdim=True)
-        return out
-
-    def _set_seed(self, seed):
-        return seed
 
 
 def _policy(net_cls=DeFogActor, **kw):
@@ -79,7 +33,7 @@ def test_inference_context_equals_training_window_in_frame_drop_pipeline():
         FrameDropTransform(0.5, in_keys=["observation", "return_to_go"], seed=1),
     ))
     policy = _policy()
-    wrapper = DeFogInferenceWrapper(policy, context_len=K)
+    wrapper = DeFogInferenceWrapper(policy, inference_context=K)
     records = _record(wrapper)
     with torch.no_grad():
         data = env.rollout(26, wrapper, break_when_any_done=False)
@@ -140,7 +94,7 @@ def _step_td(batch, t, seed=0):
 @pytest.mark.parametrize("batch", [(), (1,), (2, 3)])
 def test_batch_shapes_and_online_actor(batch):
     for cls in (DeFogActor, OnlineDeFogActor):
-        wrapper = DeFogInferenceWrapper(_policy(cls), context_len=K)
+        wrapper = DeFogInferenceWrapper(_policy(cls), inference_context=K)
         for t in range(K + 2):
             out = wrapper(_step_td(batch, t, seed=t))
             assert out["action"].shape == (*batch, ACT)
@@ -148,7 +102,7 @@ def test_batch_shapes_and_online_actor(batch):
 
 
 def test_resets_per_sub_env_and_is_init():
-    wrapper = DeFogInferenceWrapper(_policy(), context_len=K)
+    wrapper = DeFogInferenceWrapper(_policy(), inference_context=K)
     for t in range(7):
         wrapper(_step_td((3,), t, seed=t))
     td = _step_td((3,), 7, seed=99)
@@ -171,18 +125,18 @@ def test_resets_per_sub_env_and_is_init():
 
 
 def test_wrapper_errors():
-    wrapper = DeFogInferenceWrapper(_policy(), context_len=K)
+    wrapper = DeFogInferenceWrapper(_policy(), inference_context=K)
     td = _step_td((2,), 0)
     del td["drop_span"]
     with pytest.raises(KeyError, match="drop_span"):
         wrapper(td)
     with pytest.raises(KeyError, match="StepCounter"):
-        DeFogInferenceWrapper(make_defog_policy(DeFogActor(OBS, ACT, tiny_config())), context_len=K)(
+        DeFogInferenceWrapper(make_defog_policy(DeFogActor(OBS, ACT, tiny_config())), inference_context=K)(
             _step_td((2,), 0).exclude("step_count"))
     with pytest.raises(ValueError, match="unknown arguments"):
-        DeFogInferenceWrapper(_policy(), context_len=K, env_keys={"foo": "bar"})
+        DeFogInferenceWrapper(_policy(), inference_context=K, env_keys={"foo": "bar"})
     with pytest.raises(TypeError, match="DeFogActor"):
-        DeFogInferenceWrapper(torch.nn.Linear(2, 2), context_len=K)
+        DeFogInferenceWrapper(torch.nn.Linear(2, 2), inference_context=K)
 
 
 def test_fast_path_and_active_rows_match_the_full_policy():
@@ -197,8 +151,8 @@ def test_fast_path_and_active_rows_match_the_full_policy():
     cfg.n_embd, cfg.n_layer, cfg.n_head, cfg.n_inner = 32, 2, 2, 64
     torch.manual_seed(0)
     policy = make_defog_policy(OnlineDeFogActor(4, 2, cfg)).eval()
-    fast = DeFogInferenceWrapper(policy, context_len=5)
-    slow = DeFogInferenceWrapper(policy, context_len=5)
+    fast = DeFogInferenceWrapper(policy, inference_context=5)
+    slow = DeFogInferenceWrapper(policy, inference_context=5)
     slow._fast = None
     assert fast._fast is not None
     g = torch.Generator().manual_seed(1)

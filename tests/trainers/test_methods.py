@@ -200,7 +200,7 @@ class BehaviourCloning(Method):
     def inference_policy(self, cfg, policy):
         from torchrl_defog.modules import DeFogInferenceWrapper
 
-        return DeFogInferenceWrapper(policy, context_len=cfg.context_len)
+        return DeFogInferenceWrapper(policy, inference_context=cfg.context_len)
 
 
 @pytest.fixture

@@ -4,7 +4,10 @@
   (and optional timestep) embeddings, an attention mask and in-module normalisation;
 - :class:`DeFogActor` / :class:`OnlineDeFogActor`: the ``DTActor`` / ``OnlineDTActor``
   counterparts, and :func:`make_defog_policy` to wrap them in a ``ProbabilisticActor``;
-- :class:`DeFogInferenceWrapper`: one action per env step from a rolling per-sub-env context;
+- :class:`DeFogInferenceWrapper`: one action per env step from a rolling per-sub-env context
+  (or from TorchRL's stacked ``*_cat`` layout);
+- :func:`check_env_normalisation`: warns when env and model both normalise (see the actors'
+  ``normalize=False``, the TorchRL pipeline mode);
 - :func:`freeze_trunk`: the paper's freeze-trunk finetuning stage.
 """
 from .._lazy import lazy_exports
@@ -15,6 +18,7 @@ _EXPORTS = {
     "DropSpanDecisionTransformer": ".transformer", "load_vanilla_dt_state_dict": ".transformer",
     "DeFogActor": ".actors", "OnlineDeFogActor": ".actors", "make_defog_policy": ".actors",
     "DeFogInferenceWrapper": ".inference", "freeze_trunk": ".freeze",
+    "check_env_normalisation": ".normalisation",
 }
 __all__ = [
     "DropSpanDecisionTransformer",
@@ -22,6 +26,7 @@ __all__ = [
     "OnlineDeFogActor",
     "make_defog_policy",
     "DeFogInferenceWrapper",
+    "check_env_normalisation",
     "freeze_trunk",
     "load_vanilla_dt_state_dict",
 ]

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 
 import torch
 from tensordict.nn import TensorDictModule
@@ -23,6 +24,19 @@ def _orthogonal_init(m: nn.Module) -> None:
             m.bias.data.fill_(0.0)
 
 
+#: the normalisation keywords of :class:`DropSpanDecisionTransformer` that ``normalize=False`` fixes
+_NORM_KWARGS = ("obs_loc", "obs_scale", "rtg_scale")
+
+
+def _blank_slots(observation: torch.Tensor, action: torch.Tensor, return_to_go: torch.Tensor) -> torch.Tensor:
+    """Bool ``[*batch, K]``: the slots whose observation, action and return-to-go are all exactly
+    zero, i.e. the old context TorchRL's ``DecisionTransformerInferenceWrapper`` masks (and
+    ``CatFrames(padding="constant")`` pads with)."""
+    lead = return_to_go.ndim - 1
+    blank = (return_to_go == 0).all(-1) & (action == 0).all(-1)
+    return blank & (observation.flatten(lead) == 0).all(-1)
+
+
 class _DeFogActorBase(nn.Module):
     """Builds ``self.transformer`` (a :class:`DropSpanDecisionTransformer`) and the aux heads.
 
@@ -32,6 +46,9 @@ class _DeFogActorBase(nn.Module):
 
     #: :class:`~torchrl_defog.trainers.OfflineTrainer` ``compile=True`` compiles these modules
     _defog_compilable = True
+    #: zero the drop span of blank slots (observation, action and return-to-go all zero: the
+    #: context TorchRL's ``DecisionTransformerInferenceWrapper`` masks); see :class:`DeFogActor`
+    mask_blank_spans: bool = False
 
     def __init__(
         self,
@@ -40,10 +57,20 @@ class _DeFogActorBase(nn.Module):
         transformer_config: dict | DecisionTransformer.DTConfig | None = None,
         *,
         aux_heads: bool = False,
+        normalize: bool = True,
         device: torch.device | None = None,
         **model_kwargs,
     ):
         super().__init__()
+        if not normalize:
+            given = [name for name in _NORM_KWARGS if name in model_kwargs]
+            if given:
+                raise ValueError(
+                    f"normalize=False (the TorchRL pipeline: the env scales rewards and observations) "
+                    f"keeps no normalisation in the model; drop {given}."
+                )
+            model_kwargs["rtg_scale"] = 1.0
+        self.normalize = bool(normalize)
         if transformer_config is None:
             transformer_config = self.default_config()
         if isinstance(transformer_config, DecisionTransformer.DTConfig):
@@ -69,11 +96,23 @@ class _DeFogActorBase(nn.Module):
         """The action-distribution parameters at slot ``position`` (int64 ``[*batch]``) of each
         context only (``forward(...)`` read at that slot, without aux outputs), computing the
         last block for that one state token: one action per env step."""
+        drop_span = self._masked_span(observation, action, return_to_go, drop_span)
         hidden = self.transformer.tokens(observation, action, return_to_go, drop_span, timestep, mask, position=position)
         return self._heads(hidden)
 
+    def _masked_span(self, observation, action, return_to_go, drop_span):
+        """``drop_span`` with 0 at blank slots (if :attr:`mask_blank_spans`); branch-free."""
+        if drop_span is None or not self.mask_blank_spans:
+            return drop_span
+        lead = return_to_go.shape[:-1]
+        if action.shape[:-1] != lead or observation.shape[: len(lead)] != lead or drop_span.shape != (*lead, 1):
+            return drop_span  # wrong shapes: the model's input checks say which
+        blank = _blank_slots(observation, action, return_to_go).unsqueeze(-1)
+        return torch.where(blank, torch.zeros_like(drop_span), drop_span)
+
     def _features(self, observation, action, return_to_go, drop_span, timestep, mask):
         """State-token features and, with aux heads, next (normalised) state / rtg predictions."""
+        drop_span = self._masked_span(observation, action, return_to_go, drop_span)
         x = self.transformer.tokens(observation, action, return_to_go, drop_span, timestep, mask)
         if not self.aux_heads:
             return x[..., 1, :], ()
@@ -117,10 +156,28 @@ class DeFogActor(_DeFogActorBase):
         aux_heads (bool): add next-state and next-return-to-go heads on the action tokens (the
             paper's Appendix C.1 reconstruction ablation); forward then also returns their
             (normalised) predictions. Defaults to ``False``.
+        normalize (bool): ``True`` (default): the model normalises its inputs
+            (``(observation - obs_loc) / obs_scale``, ``return_to_go / rtg_scale``, default
+            ``rtg_scale=1000``); callers pass raw values, as this package's pipeline does.
+            ``False``: the **TorchRL pipeline** mode, for envs and buffers that already
+            normalise (TorchRL's dt / odt scripts: ``RewardScaling(0.001)`` before
+            ``TargetReturn`` and an ``ObservationNorm``): no normalisation in the model
+            (``rtg_scale=1``, ``obs_loc=0``, ``obs_scale=1``; passing any of them raises).
+            :func:`~torchrl_defog.modules.check_env_normalisation` warns when env and model
+            both scale.
         device (torch.device, optional): device of the parameters.
         **model_kwargs: :class:`DropSpanDecisionTransformer` keywords (``max_drop_span``,
             ``max_timestep``, ``implicit``, ``obs_loc``, ``obs_scale``, ``rtg_scale``,
             ``attn_implementation``).
+
+    With TorchRL's :class:`~torchrl.modules.DecisionTransformerInferenceWrapper`: that wrapper
+    zeroes the observation, action and return-to-go of the slots older than its
+    ``inference_context`` (and ``CatFrames(padding="constant")`` zero-pads a young episode) but
+    not a stacked drop span. A slot whose observation, action and return-to-go are all exactly
+    zero is therefore read as padding: its drop span counts as 0 (training padding has span 0),
+    so the two wrappers give the same actions (tested). A real step practically never has all
+    three exactly zero (past actions are the ones taken; training padding repeats a real step),
+    so training is unchanged; set ``actor.mask_blank_spans = False`` to turn the rule off.
 
     Examples:
         >>> import torch
@@ -131,7 +188,25 @@ class DeFogActor(_DeFogActorBase):
         >>> obs, act, rtg = torch.randn(8, 10, 4), torch.randn(8, 10, 2), torch.randn(8, 10, 1)
         >>> actor(obs, act, rtg, drop_span=torch.zeros(8, 10, 1, dtype=torch.long)).shape
         torch.Size([8, 10, 2])
+
+        The TorchRL pipeline mode (the env normalises):
+
+        >>> actor = DeFogActor(4, 2, cfg, normalize=False)
+        >>> float(actor.transformer.rtg_scale), actor.transformer.obs_scale.tolist()
+        (1.0, [1.0, 1.0, 1.0, 1.0])
+
+        A blank (masked) slot reads as span 0:
+
+        >>> actor = actor.eval()
+        >>> obs[:, :3], act[:, :3], rtg[:, :3] = 0.0, 0.0, 0.0  # masked old context
+        >>> span = torch.randint(1, 5, (8, 10, 1))
+        >>> span0 = span.clone()
+        >>> span0[:, :3] = 0
+        >>> torch.equal(actor(obs, act, rtg, drop_span=span), actor(obs, act, rtg, drop_span=span0))
+        True
     """
+
+    mask_blank_spans = True
 
     def _build_heads(self, action_dim: int, device) -> None:
         self.action_layer = nn.Linear(self.transformer.hidden_size, action_dim, device=device)
@@ -161,8 +236,8 @@ class OnlineDeFogActor(_DeFogActorBase):
     ``[-5, 2]`` exactly as ``OnlineDTActor``); use it with ``TanhNormal`` in a
     :class:`~torchrl.modules.ProbabilisticActor` and :class:`~torchrl.objectives.OnlineDTLoss`
     (NLL + entropy), the paper's MuJoCo default. Same attributes as ``OnlineDTActor``
-    (``transformer``, ``action_layer_mean``, ``action_layer_logstd``). Arguments as
-    :class:`DeFogActor`; with ``aux_heads=True`` forward returns ``(loc, scale, state_pred,
+    (``transformer``, ``action_layer_mean``, ``action_layer_logstd``). Arguments (``normalize``
+    included) and the blank-slot rule as :class:`DeFogActor`; with ``aux_heads=True`` forward returns ``(loc, scale, state_pred,
     return_to_go_pred)``.
 
     Examples:
@@ -176,6 +251,8 @@ class OnlineDeFogActor(_DeFogActorBase):
         >>> loc.shape, bool((scale > 0).all())
         (torch.Size([8, 10, 2]), True)
     """
+
+    mask_blank_spans = True
 
     log_std_min: float = -5.0
     log_std_max: float = 2.0
@@ -220,6 +297,8 @@ def make_defog_policy(
     timestep_key: NestedKey | None = "timestep",
     mask_key: NestedKey | None = None,
     out_action_key: NestedKey = "action",
+    safe: bool = False,
+    distribution_kwargs: Mapping | None = None,
 ) -> ProbabilisticActor:
     """Wraps a DeFog actor into the :class:`~torchrl.modules.ProbabilisticActor` TorchRL's sota
     dt / odt scripts build (``TanhDelta`` on ``"param"`` / ``TanhNormal`` on ``"loc"``, ``"scale"``).
@@ -229,7 +308,20 @@ def make_defog_policy(
     ``timestep_key`` is only read if the model has a timestep embedding, and
     ``mask_key`` (e.g. ``("collector", "mask")``) is off by default: training windows are right
     padded, which the causal mask already hides from valid steps. With aux heads, the predictions
-    are written to ``"state_pred"`` and ``"return_to_go_pred"``.
+    are written to ``"state_pred"`` and ``"return_to_go_pred"``. For TorchRL's dt script layout
+    pass its stacked names (``observation_key="observation_cat"``, ``action_key="action_cat"``,
+    ``return_to_go_key="return_to_go_cat"``, ``drop_span_key="drop_span_cat"``).
+
+    Keyword Args:
+        safe (bool): ``ProbabilisticActor``'s ``safe``: project the action onto
+            ``action_spec``. Defaults to ``False``.
+        distribution_kwargs (dict, optional): entries that update the distribution's keywords,
+            as ``ProbabilisticActor``'s ``distribution_kwargs`` (the defaults: ``TanhNormal``
+            ``low=-1, high=1, tanh_loc=False, upscale=5``; ``TanhDelta`` the bounds of
+            ``action_spec``, else ``-1, 1``). ``None`` (default) keeps the defaults. To
+            ``torch.compile`` a policy or a loss around it (as TorchRL's dt / odt scripts do)
+            pass ``dict(safe_tanh=False)``: TorchRL's safe tanh raises under compile. For
+            ``TanhDelta``, whose keyword is ``safe``, ``safe_tanh`` is accepted as its alias.
 
     Examples:
         >>> import torch
@@ -243,6 +335,16 @@ def make_defog_policy(
         ...     "drop_span": torch.zeros(8, 10, 1, dtype=torch.long)}, [8, 10])
         >>> policy(td)["action"].shape
         torch.Size([8, 10, 2])
+
+        A policy that ``torch.compile`` accepts (see above):
+
+        >>> compilable = make_defog_policy(DeFogActor(4, 2, cfg), distribution_kwargs=dict(safe_tanh=False))
+        >>> compilable.module[1].distribution_kwargs
+        {'low': -1.0, 'high': 1.0, 'safe': False}
+        >>> out = compilable(td.clone())
+        >>> torch.allclose(out["action"], torch.tanh(out["param"]))
+        True
+
     """
     if not isinstance(net, _DeFogActorBase):
         raise TypeError(f"net must be a DeFogActor or OnlineDeFogActor, got {type(net).__name__}.")
@@ -266,14 +368,31 @@ def make_defog_policy(
             dist_kwargs = {"low": -1.0, "high": 1.0}
     else:  # a user subclass of the base with other heads
         raise TypeError(f"make_defog_policy knows no distribution for {type(net).__name__}.")
+    dist_kwargs.update(_distribution_overrides(dist_class, distribution_kwargs))
     module = TensorDictModule(net, in_keys=in_keys, out_keys=params + aux)
     return ProbabilisticActor(
         module,
         in_keys=params,
         out_keys=[out_action_key],
         spec=action_spec,
+        safe=safe,
         distribution_class=dist_class,
         distribution_kwargs=dist_kwargs,
         cache_dist=False,
         return_log_prob=False,
     )
+
+
+def _distribution_overrides(dist_class: type, distribution_kwargs: Mapping | None) -> dict:
+    """The user's distribution keywords for ``dist_class``; ``safe_tanh`` (``TanhNormal``'s
+    name) becomes ``TanhDelta``'s ``safe``."""
+    extra = dict(distribution_kwargs or {})
+    if dist_class is TanhDelta and "safe_tanh" in extra:
+        value = extra.pop("safe_tanh")
+        if "safe" in extra and bool(extra["safe"]) != bool(value):
+            raise ValueError(
+                f"distribution_kwargs sets TanhDelta's safe tanh twice, safe={extra['safe']} and "
+                f"safe_tanh={value}; pass one."
+            )
+        extra["safe"] = value
+    return extra

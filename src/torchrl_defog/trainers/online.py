@@ -149,7 +149,7 @@ class OnlineCollector:
 
         self.env = env
         self.policy = policy
-        self.wrapper = DeFogInferenceWrapper(policy, context_len=context_len)
+        self.wrapper = DeFogInferenceWrapper(policy, inference_context=context_len)
         self.trajectories = int(trajectories)
         self.seed = int(seed)
         with torch.random.fork_rng():  # building the collector must not move the training RNG

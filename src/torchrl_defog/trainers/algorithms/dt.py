@@ -80,5 +80,5 @@ class DTMethod(Method):
     def inference_policy(self, cfg, policy):
         from ...modules import DeFogInferenceWrapper
 
-        return DeFogInferenceWrapper(policy, context_len=cfg.context_len)
+        return DeFogInferenceWrapper(policy, inference_context=cfg.context_len)
 
