@@ -119,20 +119,17 @@ def trainers(monkeypatch):
     return made
 
 
-def test_td3bc_honours_device_precision_and_compile(tiny_dataset_root, tmp_path, trainers, device, monkeypatch):
-    from torchrl_defog.trainers.trainer import _all_modules
-
-    monkeypatch.setattr(recipe.OfflineTrainer, "_compile_modules", lambda self: None)  # no inductor run here
-    cfg = _td3(tiny_dataset_root, device=str(device), precision="bf16", allow_slow_precision=True, compile=True,
-               steps=2)
+def test_td3bc_honours_device_and_precision_and_refuses_compile(tiny_dataset_root, tmp_path, trainers, device):
+    cfg = _td3(tiny_dataset_root, device=str(device), precision="bf16", allow_slow_precision=True, steps=2)
     out = train_run(cfg, tmp_path / "run", progress=False)
     tr = trainers[-1]
-    assert tr.device == device and tr.precision == "bf16" and tr.compile
+    assert tr.device == device and tr.precision == "bf16"
     assert all(p.device.type == device.type for p in tr.loss_module.parameters())
     assert tr.replay_buffer.sampler.drop_mask.device.type == device.type
-    compilable = [m for m in _all_modules(tr.loss_module) if getattr(m, "_defog_compilable", False)]
-    assert compilable, "compile=True would compile nothing"
     assert load_checkpoint(out["final"])["step"] == 2
+    # compile does not reach TorchRL's functional calls of the MLPs: refused, not silently eager
+    with pytest.raises(ValueError, match="compile does not apply to method 'td3bc'"):
+        _td3(tiny_dataset_root, compile=True)
     # precision="auto" is fp32 for TD3+BC (small MLPs, a precision-sensitive TD target)
     train_run(_td3(tiny_dataset_root, steps=1), tmp_path / "auto", progress=False)
     assert trainers[-1].precision == "fp32"

@@ -154,9 +154,7 @@ def make_td3bc_loss(
 def build_td3bc_actor(cfg, stats, model_kwargs: Optional[dict] = None):
     """The actor of a TD3+BC run from its config and dataset statistics (checkpoint loading)."""
     hidden = (model_kwargs or {}).get("hidden", cfg.td3bc_hidden)
-    actor = make_td3bc_actor(stats.obs_mean, stats.obs_std, stats.action_low, stats.action_high, hidden=int(hidden))
-    actor.module[1]._defog_compilable = True  # the MLP: what `compile=True` compiles
-    return actor
+    return make_td3bc_actor(stats.obs_mean, stats.obs_std, stats.action_low, stats.action_high, hidden=int(hidden))
 
 
 def to_transitions(batch: TensorDictBase) -> TensorDictBase:

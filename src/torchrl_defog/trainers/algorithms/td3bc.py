@@ -12,7 +12,8 @@ class TD3BCMethod(Method):
     critic step as the trainer's optimiser step and the delayed actor step as a hook, one Adam
     with an actor and a critic group, ``[B]`` transitions from
     :func:`~torchrl_defog.data.make_transition_buffer`. Needs continuous actions; no online stage,
-    one process; ``precision="auto"`` means fp32 (small MLPs, a precision-sensitive TD target).
+    one process; ``precision="auto"`` means fp32 (small MLPs, a precision-sensitive TD target);
+    ``compile`` is refused (TorchRL's functional calls bypass ``nn.Module.compile``).
 
     Examples:
         >>> from torchrl_defog.configs import get_preset
@@ -42,6 +43,12 @@ class TD3BCMethod(Method):
         for name in ("td3bc_alpha", "td3bc_policy_noise", "td3bc_noise_clip", "td3bc_lr"):
             if not getattr(cfg, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(cfg, name)!r}")
+        if cfg.compile:
+            raise ValueError(
+                f"compile does not apply to method {self.name!r}: TorchRL's TD3BCLoss calls its MLPs through "
+                "functional parameter swaps, which nn.Module.compile does not reach (a compile=True run compiled "
+                "no graph); train it without compile"
+            )
         family = family_for(cfg.env)
         if not family.continuous_actions:
             raise ValueError(f"method {self.name!r} needs continuous actions; {family.name} env {cfg.env!r} has "
