@@ -21,7 +21,7 @@ import torch
 from ._validation import PRECISIONS, check_device_name, check_precision
 
 __all__ = ["DEVICES", "PRECISIONS", "resolve_device", "resolve_precision", "autocast", "cpu_has_amx_bf16",
-           "cpu_has_fast_bf16", "check_precision_speed", "SlowPrecisionError"]
+           "cpu_has_fast_bf16", "check_precision_speed", "SlowPrecisionError", "check_compile", "SlowCompileError"]
 
 #: What a bf16 step costs on a CPU without fast bf16 matmuls (measured, BENCHMARKS.md).
 SLOW_BF16_NOTE = ("a DeFog training step at 128/3/1, batch 64 measured 3446 ms in bf16 against 260 ms in fp32 "
@@ -30,6 +30,26 @@ SLOW_BF16_NOTE = ("a DeFog training step at 128/3/1, batch 64 measured 3446 ms i
 
 class SlowPrecisionError(ValueError):
     """A precision the device has no fast kernels for, requested explicitly."""
+
+
+#: What compiling the DeFog training step measured on CPUs (benchmarks/bench_compile.py, BENCHMARKS.md).
+CPU_COMPILE_NOTE = ("on the project's CPUs every way of compiling the DeFog training step measured slower than "
+                    "eager (AMD EPYC AVX2: actor-only 0.89x at 128/3/1 batch 64, the whole step with compiled "
+                    "autograd at most 0.99x; Intel AMX: 0.90-0.98x), after 7-60 s of compilation")
+
+
+class SlowCompileError(ValueError):
+    """``compile=True`` where it measured slower than eager (CPUs)."""
+
+
+def check_compile(compile: bool, device, *, allow: bool = False) -> None:
+    """Refuse ``compile=True`` on a CPU (one line with the measured ratio) unless ``allow``;
+    CUDA keeps it."""
+    if compile and not allow and torch.device(device).type == "cpu":
+        raise SlowCompileError(
+            f"compile=True on the CPU: {CPU_COMPILE_NOTE}; compile stays for CUDA. Train eagerly, or pass "
+            "allow_cpu_compile=True (CLI: --allow-cpu-compile) to compile anyway"
+        )
 
 DEVICES = ("auto", "cpu", "cuda", "cuda:N", "mps")
 

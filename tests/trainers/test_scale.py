@@ -46,7 +46,7 @@ def build(precision="fp32", device="cpu", compile=False, data=None, hidden=32, s
                            update_interval=20, seed=0, device=device)
     trainer = OfflineTrainer(loss, rb, make_optimizer(loss, lr=1e-3, weight_decay=1e-3), total_steps=steps,
                              grad_clip=0.25, progress=False, device=device, precision=precision, compile=compile,
-                             allow_slow_precision=True)  # parity, not speed: runs on every CPU
+                             allow_slow_precision=True, allow_cpu_compile=True)  # parity, not speed
     return trainer, net, policy
 
 
@@ -273,3 +273,25 @@ def test_explicit_bf16_on_a_cpu_without_fast_bf16_is_refused(fast, monkeypatch, 
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no amx_bf16 or avx512_bf16" in err[0]
     assert main(args + ["--out", str(tmp_path / "c2"), "--allow-slow-precision"]) == 0
+
+
+def test_compile_on_a_cpu_is_refused_with_the_measured_ratio(tiny_dataset_root, tmp_path, capsys):
+    from torchrl_defog import devices
+    from torchrl_defog.cli import main
+    from torchrl_defog.configs import get_preset
+    from torchrl_defog.trainers import OfflineTrainer
+    from torchrl_defog.trainers.recipe import train_run
+
+    msg = r"compile=True on the CPU: .* measured slower than eager .*0\.89x.*compile stays for CUDA"
+    with pytest.raises(devices.SlowCompileError, match=msg):
+        OfflineTrainer(None, None, None, total_steps=1, compile=True, device="cpu")
+    devices.check_compile(True, "cpu", allow=True)
+    devices.check_compile(True, "cuda")  # CUDA keeps it (no device needed to decide)
+    cfg = get_preset("tiny", dataset_root=str(tiny_dataset_root), compile=True, device="cpu", steps=1,
+                     finetune_steps=0, logger="none")
+    with pytest.raises(ValueError, match=msg):
+        train_run(cfg, tmp_path / "r", progress=False)
+    rc = main(["train", "--preset", "tiny", "--dataset-root", str(tiny_dataset_root), "--device", "cpu",
+               "--compile", "--steps", "1", "--out", str(tmp_path / "c"), "--logger", "none", "--no-progress"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "measured slower than eager" in err[0]

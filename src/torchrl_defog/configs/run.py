@@ -178,7 +178,10 @@ class RunConfig:
     """Run an explicit ``precision="bf16"`` even on a CPU without fast bf16 matmuls (refused
     otherwise: 13x slower measured, see :mod:`torchrl_defog.devices`)."""
     compile: bool = False
-    """``torch.compile`` the actor network (falls back to eager, with a warning, if it fails)."""
+    """``torch.compile`` the actor network (falls back to eager, with a warning, if it fails).
+    Refused on CPUs, where it measured slower than eager (:func:`torchrl_defog.devices.check_compile`)."""
+    allow_cpu_compile: bool = False
+    """Compile on a CPU anyway."""
 
     # -- TD3+BC baselines (method td3bc / td3bc_masked; TD3+BC paper defaults) ----------------
     td3bc_alpha: float = 2.5

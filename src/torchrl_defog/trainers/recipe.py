@@ -205,7 +205,8 @@ def _train_run(cfg: RunConfig, out_dir: Union[str, Path], *, resume: bool, progr
     trainer = OfflineTrainer(
         run.loss, run.buffer, run.optimizer, total_steps=ends[-1], scheduler=run.scheduler,
         progress=progress and dist.is_main, distributed=dist.enabled, device=device, precision=precision,
-        compile=cfg.compile, allow_slow_precision=cfg.allow_slow_precision, **run.trainer_kwargs,
+        compile=cfg.compile, allow_slow_precision=cfg.allow_slow_precision,
+        allow_cpu_compile=cfg.allow_cpu_compile, **run.trainer_kwargs,
     )
     run.logger = _make_logger(cfg, out_dir, dist)
 

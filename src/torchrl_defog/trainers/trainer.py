@@ -140,13 +140,16 @@ class OfflineTrainer:
             return fp32 outputs so loss terms are reduced in fp32).
         compile: ``torch.compile`` every compilable actor network inside ``loss_module`` (the
             DeFog actors) for the duration of :meth:`train`. If compilation fails, a warning
-            names the reason and the step runs eagerly.
+            names the reason and the step runs eagerly. Refused on CPUs (measured slower than
+            eager there) unless ``allow_cpu_compile``.
         check_every: how often the non-finite-loss check reads the device (``None``: every step
             on CPU, where it costs nothing, every 50 steps elsewhere). The error names the first
             bad step; with a deferred check the weights have taken the bad updates since, so no
             checkpoint is written after it (the last periodic one is the clean state).
         allow_slow_precision: run ``precision="bf16"`` on a CPU without fast bf16 matmuls
             (refused otherwise, see :func:`~torchrl_defog.devices.check_precision_speed`).
+        allow_cpu_compile: ``compile=True`` on a CPU, where it measured slower than eager
+            (refused otherwise, see :func:`~torchrl_defog.devices.check_compile`).
 
     Examples:
         >>> import torch
@@ -187,6 +190,7 @@ class OfflineTrainer:
         compile: bool = False,
         check_every: Optional[int] = None,
         allow_slow_precision: bool = False,
+        allow_cpu_compile: bool = False,
     ):
         if int(total_steps) < 0:
             raise ValueError(f"total_steps must be >= 0, got {total_steps!r}")
@@ -195,6 +199,9 @@ class OfflineTrainer:
         from ..devices import check_precision_speed
 
         check_precision_speed(precision, device if device is not None else "cpu", allow_slow=allow_slow_precision)
+        from ..devices import check_compile
+
+        check_compile(compile, device if device is not None else "cpu", allow=allow_cpu_compile)
         self.device = None if device is None else torch.device(device)
         self.precision = precision
         self.compile = bool(compile)

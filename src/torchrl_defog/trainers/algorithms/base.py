@@ -31,7 +31,7 @@ COMMON_FIELDS: FrozenSet[str] = frozenset({
     "env", "level", "dataset", "dataset_root", "preset", "method", "seed", "steps", "update_interval",
     "length_weighted", "init_from", "target_return", "eval_drop_rates", "eval_episodes", "eval_max_steps",
     "eval_every", "log_every", "checkpoint_every", "logger", "num_threads", "device", "precision",
-    "allow_slow_precision", "compile",
+    "allow_slow_precision", "compile", "allow_cpu_compile",
 })
 #: The Decision Transformer trunk and its optimisation (DT, DeFog).
 SEQUENCE_FIELDS: FrozenSet[str] = frozenset({
