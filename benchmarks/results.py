@@ -1,10 +1,22 @@
-"""Reproduce RESULTS.md: the paper's Figure 3 (return versus test drop rate) on nine datasets.
+"""RESULTS.md's report builder: the paper's Figure 3 (return versus test drop rate) over run directories.
 
-For every setting (env x level), seed and run: regenerate the dataset from the bundled
-behaviour policy, train the run with the ``<env>-<level>-<budget>`` preset, then sweep each agent
-the run yields over test drop rates 0.0 ... 0.9 and write the sweep to its own JSON file.
+The report (RESULTS.md, summary.json, results_grid.png, the ablation figures) is built from run
+directories: a directory with a ``config.json`` (the run's setting and seed) and a ``sweeps/``
+folder of drop-rate sweeps (``DropRateSweep`` JSON files, one per agent). The Hydra grid writes
+exactly that (``drop_sweep.enabled=true``), and so do ``defog train --out RUN`` followed by
+``defog eval NAME=RUN/final.pt --out RUN/sweeps --seed 1000+SEED``:
 
-Runs and the agents they yield:
+    python -m torchrl_defog.hydra experiment=figure3 hydra/launcher=submitit_local hydra.sweeper.max_batch_size=2
+    python benchmarks/results.py --from outputs/figure3 --out outputs/figure3      # the report
+
+``--from`` takes any number of folders (Hydra sweep dirs, trees of ``defog train`` outputs); each
+(setting, seed, agent) must come from one run. ``--report-only`` builds the report over ``--out``.
+
+Without ``--from`` / ``--report-only`` it still schedules the grid itself, as before (a process
+pool on this machine): for every setting (env x level), seed and run, regenerate the dataset from
+the bundled behaviour policy, train the run with the ``<env>-<level>-<budget>`` preset into
+``<out>/runs/<setting>/seed<seed>/<run>`` and sweep each agent it yields into that run's
+``sweeps/``. Runs and the agents they yield:
 
     defog          DeFog (main + freeze-trunk) -> "DeFog", and its main.pt -> "DeFog (main)"
     dt             vanilla Decision Transformer -> "DT"
@@ -18,8 +30,8 @@ Runs and the agents they yield:
 Everything finished is skipped on a re-run (a training run resumes from its checkpoint, a sweep
 file that exists is kept), and any subset can be given, so the table can be built over several
 sittings and in two processes at once (give them disjoint subsets, or the same one: a run being
-trained by the other process is locked and skipped). ``--report-only`` regenerates RESULTS.md,
-the summary JSON and the figures from whatever per-run sweep files exist.
+trained by the other process is locked and skipped). Sweeps of the older layout
+(``<out>/sweeps/<setting>/seed<seed>/*.json``) are read too.
 
     python benchmarks/results.py --workers 2                       # the whole table (~3 h here)
     python benchmarks/results.py --envs walker2d --levels expert --runs markov ft_drop_span ft_action_head
@@ -106,8 +118,20 @@ def run_dir(out: Path, setting: str, seed: int, run: str) -> Path:
     return out / "runs" / setting / f"seed{seed}" / run
 
 
-def sweep_path(out: Path, setting: str, seed: int, agent: str) -> Path:
-    return out / "sweeps" / setting / f"seed{seed}" / f"{slug(agent)}.json"
+def sweep_path(out: Path, setting: str, seed: int, run: str, agent: str) -> Path:
+    """Where the scheduler writes ``agent``'s sweep: its run's ``sweeps/``, named as ``defog eval``
+    names it (the older layout's ``<out>/sweeps/...`` file counts as done too)."""
+    return run_dir(out, setting, seed, run) / "sweeps" / f"{sweep_stem(agent)}.json"
+
+
+def sweep_stem(agent: str) -> str:
+    """The file stem ``defog eval`` gives an agent's sweep."""
+    return agent.replace("/", "_")
+
+
+def _swept(out: Path, setting: str, seed: int, run: str, agent: str) -> bool:
+    legacy = out / "sweeps" / setting / f"seed{seed}" / f"{slug(agent)}.json"
+    return sweep_path(out, setting, seed, run, agent).exists() or legacy.exists()
 
 
 def _ensure_dataset(out: Path, setting: str, size=None) -> None:
@@ -135,7 +159,7 @@ def _job(setting: str, seed: int, run: str, out: str, budget: str, episodes: int
     t0 = time.perf_counter()
     out = Path(out)
     todo = [(a, f) for a, f in AGENTS_OF[run]
-            if (agents is None or a in agents) and not sweep_path(out, setting, seed, a).exists()]
+            if (agents is None or a in agents) and not _swept(out, setting, seed, run, a)]
     if not todo:
         return f"{setting} seed {seed} {run}: already done"
     _ensure_dataset(out, setting, dataset_size)
@@ -160,24 +184,63 @@ def _job(setting: str, seed: int, run: str, out: str, budget: str, episodes: int
         sweep = evaluate_drop_rates(agent.inference, cfg.env, drop_rates=rates, episodes=episodes,
                                     seed=1000 + seed, target_return=cfg.target_return,
                                     max_steps=max_steps, agent=agent_name, progress=False)
-        sweep.to_json(sweep_path(out, setting, seed, agent_name))  # atomic
+        sweep.to_json(sweep_path(out, setting, seed, run, agent_name))  # atomic
     total = time.perf_counter() - t0
     timing = {"train_s": round(trained, 1), "total_s": round(total, 1)}
-    (rd / "timing.json").write_text(json.dumps(timing))
+    (rd / "timing.json").write_text(json.dumps({"run": run, **timing}))
     return f"{setting} seed {seed} {run}: done (train {trained:.0f} s, total {total:.0f} s)"
 
 
 # -- report -----------------------------------------------------------------------------------
-def load_rows(out: Path):
-    """Per-seed summary rows of every sweep file, ``env`` set to the setting name."""
+def find_runs(roots) -> list:
+    """The run directories under ``roots`` (folders with a ``config.json``), sorted."""
+    runs = set()
+    for root in roots:
+        root = Path(root)
+        if not root.is_dir():
+            raise SystemExit(f"{root}: no such directory")
+        for cfg in root.rglob("config.json"):
+            if not any(p.startswith(".") for p in cfg.relative_to(root).parts[:-1]):
+                runs.add(cfg.parent)
+    return sorted(runs)
+
+
+def _setting(cfg: dict) -> str:
+    return f"{cfg['env']}-{cfg['level']}"
+
+
+def load_rows(roots):
+    """Per-seed summary rows of every sweep of the run directories under ``roots`` (and of the
+    older ``<root>/sweeps/<setting>/seed<seed>/`` layout), ``env`` set to the setting name;
+    sorted, so that the same sweeps give the same report whatever the directories' names."""
     from torchrl_defog.eval import DropRateSweep
 
-    rows = []
-    for js in sorted((out / "sweeps").glob("*/seed*/*.json")):
-        setting, seed = js.parent.parent.name, int(js.parent.name[4:])
+    found = []  # (setting, seed, path)
+    for rd in find_runs(roots):
+        cfg = json.loads((rd / "config.json").read_text())
+        found += [(_setting(cfg), int(cfg["seed"]), js) for js in sorted((rd / "sweeps").glob("*.json"))]
+    for root in roots:
+        found += [(js.parent.parent.name, int(js.parent.name[4:]), js)
+                  for js in sorted((Path(root) / "sweeps").glob("*/seed*/*.json"))]
+    rows, seen = [], {}
+    for setting, seed, js in found:
         for r in DropRateSweep.from_json(js).summary():
+            key = (setting, seed, r["agent"], r["condition"])
+            if seen.setdefault(key, js) != js:
+                raise SystemExit(f"two sweeps of {r['agent']!r} on {setting} seed {seed}: {seen[key]} and {js}")
             rows.append({**r, "env": setting, "seed": seed})
-    return rows
+    return sorted(rows, key=lambda r: (r["env"], r["agent"], r["seed"], r["drop_rate"], str(r["condition"])))
+
+
+def budget_of(roots) -> str:
+    """The preset family of the runs under ``roots`` (``base`` for ``hopper-medium-base``, ``tiny``,
+    ``paper`` for the paper's own presets), ``/``-joined when they differ."""
+    names = set()
+    for rd in find_runs(roots):
+        cfg = json.loads((rd / "config.json").read_text())
+        preset, prefix = cfg.get("preset") or "defaults", _setting(cfg)
+        names.add(preset[len(prefix) + 1:] if preset.startswith(prefix + "-") else "paper" if preset == prefix else preset)
+    return "/".join(sorted(names)) or "base"
 
 
 def claims(agg, setting):
@@ -236,23 +299,30 @@ def _sem(r) -> str:
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.1f}"
 
 
-def _timing(out: Path):
+def _timing(roots):
     per_run = {}
-    for tj in (out / "runs").glob("*/seed*/*/timing.json"):
-        per_run.setdefault(tj.parent.name, []).append(json.loads(tj.read_text()))
+    for rd in find_runs(roots):
+        if (rd / "timing.json").is_file():
+            t = json.loads((rd / "timing.json").read_text())
+            per_run.setdefault(t.get("run", rd.name), []).append(t)
     return per_run
 
 
-def write_report(out: Path, budget: str, command: str) -> Path:
+def write_report(out: Path, budget: str, command: str, roots=None) -> Path:
+    """RESULTS.md, summary.json and the figures in ``out``, from the runs under ``roots``
+    (default: ``out``)."""
     from torchrl_defog.eval import aggregate_seeds, plot_drop_grid
 
-    rows = load_rows(out)
+    roots = [Path(r) for r in (roots or [out])]
+    rows = load_rows(roots)
     if not rows:
-        raise SystemExit(f"no sweep files under {out / 'sweeps'}: run the table first")
+        raise SystemExit(f"no sweep files under {', '.join(map(str, roots))}: run the table first")
+    out.mkdir(parents=True, exist_ok=True)
     agg = aggregate_seeds(rows)
     episodes = "/".join(str(n) for n in sorted({r["episodes"] for r in rows}))
     settings = [f"{e}-{lv}" for e in ENVS for lv in LEVELS]
     present = [s for s in settings if any(r["env"] == s for r in agg)]
+    present += sorted({r["env"] for r in agg} - set(settings))
     main_rows = [r for r in agg if r["agent"] in MAIN_AGENTS]
     grid = plot_drop_grid(main_rows, out / "results_grid.png", panels=settings, agents=list(MAIN_AGENTS),
                           title=f"return versus test drop rate ({budget} budget, mean ± s.e. over seeds)")
@@ -286,7 +356,7 @@ def write_report(out: Path, budget: str, command: str) -> Path:
                              out / f"ablation_{s}.png", panels=[s], agents=ab_agents, ncols=1,
                              title=f"{s}: ablations")
         lines += [f"## Ablations on {s}", "", f"![ablations]({png.name})", ""] + _table(agg, s, ab_agents) + [""]
-    timing = _timing(out)
+    timing = _timing(roots)
     if timing:
         lines += ["## Cost per run (one CPU thread, training + sweeps)", "", "| run | runs | train s (mean) | total s (mean) |",
                   "|---|---|---|---|"]
@@ -328,7 +398,8 @@ def main(argv=None) -> int:
     all_agents = [a for r in AGENTS_OF.values() for a, _ in r]
     p.add_argument("--agents", nargs="+", default=None, choices=all_agents, metavar="AGENT",
                    help=f"only these agents (instead of --runs): {', '.join(repr(a) for a in all_agents)}")
-    p.add_argument("--budget", default="base", choices=("small", "base"), help="preset family")
+    p.add_argument("--budget", default=None, choices=("small", "base"),
+                   help="preset family (default: base; for a report, the runs' own)")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--td3bc-steps", type=int, default=3000, help="TD3+BC critic updates")
     p.add_argument("--max-steps", type=int, default=1000)
@@ -339,7 +410,10 @@ def main(argv=None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a config field of every run (smoke runs, probes)")
     p.add_argument("--dataset-size", default=None, help="collect_dataset size (e.g. tiny, for smoke runs)")
-    p.add_argument("--report-only", action="store_true")
+    p.add_argument("--report-only", action="store_true", help="build the report over --out, train nothing")
+    p.add_argument("--from", dest="roots", nargs="+", default=None, metavar="DIR",
+                   help="build the report over the run directories under these folders (Hydra sweep dirs, "
+                        "defog train outputs), train nothing")
     args = p.parse_args(argv)
     from torchrl_defog.configs import RunConfig, parse_override
 
@@ -354,7 +428,11 @@ def main(argv=None) -> int:
             p.error(str(err))
     rates = [float(r) for r in args.rates.split(",")]
     out = Path(args.out)
-    if not args.report_only:
+    report_only = args.report_only or args.roots is not None
+    roots = [Path(r) for r in args.roots] if args.roots else [out]
+    budget = args.budget or (budget_of(roots) if report_only else "base")
+    args.budget = budget
+    if not report_only:
         jobs = jobs_for(args)
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         t0 = time.perf_counter()
@@ -388,7 +466,7 @@ def main(argv=None) -> int:
                     except Exception as err:
                         report(err, *futs[f])
     command = "python benchmarks/results.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    path = write_report(out, args.budget, command.strip())
+    path = write_report(out, budget, command.strip(), roots)
     print(f"wrote {path}")
     return 0
 

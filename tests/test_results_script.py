@@ -1,6 +1,7 @@
-"""benchmarks/results.py: resumable, splittable, report regenerated from the per-run files."""
+"""benchmarks/results.py: resumable, splittable, report regenerated from the run directories."""
 import importlib.util
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -26,9 +27,11 @@ def test_subset_resume_and_report(results, tmp_path, capsys):
     out = tmp_path / "res"
     args = ["--envs", "hopper", "--levels", "medium", "--seeds", "0", "--out", str(out)] + TINY
     assert results.main(args + ["--runs", "defog", "ft_action_head"]) == 0
-    sweeps = out / "sweeps" / "hopper-medium" / "seed0"
-    assert sorted(p.name for p in sweeps.glob("*.json")) == ["DeFog.json", "DeFog__main.json", "DeFog_f_action-head.json"]
-    ft_cfg = json.loads((out / "runs" / "hopper-medium" / "seed0" / "ft_action_head" / "config.json").read_text())
+    runs = out / "runs" / "hopper-medium" / "seed0"
+    sweeps = runs / "defog" / "sweeps"  # each run's sweeps in its own directory, named as defog eval names them
+    assert sorted(p.name for p in sweeps.glob("*.json")) == ["DeFog (main).json", "DeFog.json"]
+    assert [p.name for p in (runs / "ft_action_head" / "sweeps").glob("*.json")] == ["DeFog f_action-head.json"]
+    ft_cfg = json.loads((runs / "ft_action_head" / "config.json").read_text())
     assert ft_cfg["steps"] == 0 and ft_cfg["finetune_train"] == ["action_head"]
     assert ft_cfg["init_from"].endswith("defog/main.pt")
     report = (out / "RESULTS.md").read_text()
@@ -42,7 +45,7 @@ def test_subset_resume_and_report(results, tmp_path, capsys):
     log = capsys.readouterr().out
     assert "hopper-medium seed 0 defog: already done" in log and "ft_action_head: already done" in log
     assert (sweeps / "DeFog.json").stat().st_mtime_ns == mtime
-    assert (sweeps / "DT.json").exists()
+    assert (runs / "dt" / "sweeps" / "DT.json").exists()
     report = (out / "RESULTS.md").read_text()
     row = next(line for line in report.splitlines() if line.startswith("| hopper-medium |"))
     assert "missing" not in row.split("|")[2], row  # claim 1 now judged from DeFog and DT
@@ -52,7 +55,7 @@ def test_subset_resume_and_report(results, tmp_path, capsys):
     # a subset of agents: only the DT sweep of seed 1 (its run is trained, nothing else is)
     assert results.main(["--envs", "hopper", "--levels", "medium", "--seeds", "1", "--out", str(out),
                          "--agents", "DT"] + TINY) == 0
-    assert [p.name for p in (out / "sweeps" / "hopper-medium" / "seed1").glob("*.json")] == ["DT.json"]
+    assert [p.name for p in (out / "runs" / "hopper-medium" / "seed1" / "dt" / "sweeps").glob("*.json")] == ["DT.json"]
     assert sorted(p.name for p in (out / "runs" / "hopper-medium" / "seed1").iterdir()) == ["dt"]
     capsys.readouterr()
     report = (out / "RESULTS.md").read_text()
@@ -65,6 +68,55 @@ def test_subset_resume_and_report(results, tmp_path, capsys):
     assert (out / "RESULTS.md").read_text() == report.replace(
         "python benchmarks/results.py " + " ".join(args),
         f"python benchmarks/results.py --out {out} --report-only")
+
+    # ... and from the run directories wherever they lie (another tree, moved runs): the same tables
+    moved = tmp_path / "elsewhere"
+    shutil.copytree(out / "runs", moved / "a" / "b")
+    assert results.main(["--from", str(moved), "--out", str(tmp_path / "rep")]) == 0
+    assert _tables(tmp_path / "rep" / "RESULTS.md") == _tables(out / "RESULTS.md")
+
+
+def _tables(path):
+    """RESULTS.md without its first lines (the command) and the cost table (times differ)."""
+    text = path.read_text()
+    return text.split("## The paper's claims", 1)[1].split("## Cost per run", 1)[0]
+
+
+def _sweep(agent, returns, env="hopper"):
+    from torchrl_defog.eval.sweep import DropRateSweep
+
+    eps = [{"condition": f"{d:g}", "drop_rate": d, "episode": i, "return": r, "length": 10}
+           for d, rs in returns.items() for i, r in enumerate(rs)]
+    return DropRateSweep(env=env, agent=agent, seed=1000, target_return=4000.0, episodes=eps,
+                         ref_min_score=0.0, ref_max_score=1000.0)
+
+
+def _run(root, name, seed, agents, preset="hopper-medium-base"):
+    rd = root / name
+    (rd / "sweeps").mkdir(parents=True)
+    (rd / "config.json").write_text(json.dumps({"env": "hopper", "level": "medium", "seed": seed, "preset": preset}))
+    for agent, returns in agents.items():
+        _sweep(agent, returns).to_json(rd / "sweeps" / f"{agent}.json")
+    return rd
+
+
+def test_report_over_run_dirs_and_the_old_layout(results, tmp_path):
+    """Runs anywhere under the roots, sweeps of the older <out>/sweeps/<setting>/seed<s>/ layout
+    beside them; one run per (setting, seed, agent)."""
+    runs = tmp_path / "runs"
+    _run(runs, "x/defog/s0", 0, {"DeFog": {0.0: [800, 820], 0.8: [600, 640]}})
+    _run(runs, "dt/s0", 0, {"DT": {0.0: [850, 850], 0.8: [100, 120]}})
+    old = tmp_path / "old"
+    _sweep("DT", {0.0: [750, 750], 0.8: [150, 150]}).to_json(old / "sweeps" / "hopper-medium" / "seed1" / "DT.json")
+    assert results.budget_of([runs]) == "base"
+    assert results.main(["--from", str(runs), str(old), "--out", str(tmp_path / "rep")]) == 0
+    report = (tmp_path / "rep" / "RESULTS.md").read_text()
+    assert "(`base` preset)" in report
+    assert "| DT | 80.0 ± 5.0 | 13.0 ± 2.0 | **46.5** | 2 |" in report  # seed 0 (run dir) and seed 1 (old layout)
+    assert "| DeFog | 81.0 ± 1.0 | 62.0 ± 2.0 | **71.5** | 1 |" in report
+    _run(runs, "again/dt", 0, {"DT": {0.0: [1, 1], 0.8: [1, 1]}})
+    with pytest.raises(SystemExit, match="two sweeps of 'DT' on hopper-medium seed 0"):
+        results.main(["--from", str(runs), "--out", str(tmp_path / "rep")])
 
 
 def test_claims_exact_small_case(results):

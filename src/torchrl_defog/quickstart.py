@@ -70,8 +70,10 @@ def run(args: argparse.Namespace) -> int:
 
     # 2. training
     runs = {}
+    from .trainers.algorithms import for_method
+
     for method in ("defog", "dt"):
-        cfg = base.replace(method=method)
+        cfg, _ = for_method(base, method)  # DT does not read --finetune-steps: the preset's value stays
         run_dir = out / method
         final = run_dir / "final.pt"
         if final.exists():
