@@ -34,8 +34,9 @@ class SlowPrecisionError(ValueError):
 
 #: What compiling the DeFog training step measured on CPUs (benchmarks/bench_compile.py, BENCHMARKS.md).
 CPU_COMPILE_NOTE = ("on the project's CPUs every way of compiling the DeFog training step measured slower than "
-                    "eager (AMD EPYC AVX2: actor-only 0.89x at 128/3/1 batch 64, the whole step with compiled "
-                    "autograd at most 0.99x; Intel AMX: 0.90-0.98x), after 7-60 s of compilation")
+                    "eager (AMD EPYC AVX2, benchmarks/bench_compile.py: the actor, the loss forward+backward, "
+                    "plus a compiled optimiser, the whole step with compiled autograd: 0.74-0.82x at 128/3/1 "
+                    "and 64/2/1, batch 64, after 18-51 s of compilation; Intel AMX: actor-only 0.90-0.98x)")
 
 
 class SlowCompileError(ValueError):

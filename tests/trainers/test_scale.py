@@ -282,7 +282,7 @@ def test_compile_on_a_cpu_is_refused_with_the_measured_ratio(tiny_dataset_root, 
     from torchrl_defog.trainers import OfflineTrainer
     from torchrl_defog.trainers.recipe import train_run
 
-    msg = r"compile=True on the CPU: .* measured slower than eager .*0\.89x.*compile stays for CUDA"
+    msg = r"compile=True on the CPU: .* measured slower than eager .*0\.74-0\.82x.*compile stays for CUDA"
     with pytest.raises(devices.SlowCompileError, match=msg):
         OfflineTrainer(None, None, None, total_steps=1, compile=True, device="cpu")
     devices.check_compile(True, "cpu", allow=True)
