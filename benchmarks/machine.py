@@ -1,36 +1,14 @@
-"""What machine a timing comes from: CPU model and ISA (from ``lscpu`` / ``/proc/cpuinfo``), cores,
+"""What machine a timing comes from: CPU model and ISA (``/proc/cpuinfo``, as ``lscpu`` shows them), cores,
 torch version and threads. Every benchmark prints :func:`describe` first; BENCHMARKS.md tables
 carry it."""
 from __future__ import annotations
 
 import os
-import platform
-import subprocess
+
+from torchrl_defog.devices import cpu_flags, cpu_model  # the probe precision="auto" and the bf16 check use
 
 #: ISA features that decide the speed of the kernels these benchmarks time
 FEATURES = ("avx2", "fma", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
-
-
-def cpu_model() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=10).stdout
-        for line in out.splitlines():
-            if line.startswith("Model name"):
-                return line.split(":", 1)[1].strip()
-    except (OSError, subprocess.SubprocessError):
-        pass
-    return platform.processor() or "unknown CPU"
-
-
-def cpu_flags() -> set:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("flags"):
-                    return set(line.split(":", 1)[1].split())
-    except OSError:
-        pass
-    return set()
 
 
 def isa() -> str:

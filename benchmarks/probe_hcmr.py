@@ -268,21 +268,13 @@ def _reference(agent):
 
 
 # -- part: actions ---------------------------------------------------------------------------
-class _Recorder:
-    """Wraps an inference policy for ``evaluate_drop_rates`` and records, per env step, what the
-    policy is fed (observation, return-to-go, drop span) and the action it returns."""
-
-    def __init__(self, inner):
-        self.inner = inner
-        self.steps = []
+class _Wrapping:
+    """An inference policy around ``self.inner`` for ``evaluate_drop_rates``: eval mode,
+    parameters and the sweep's ``active`` rows go to the wrapped one."""
 
     def eval(self):
         self.inner.eval()
         return self
-
-    def reset(self):
-        self.inner.reset()
-        self.steps = []
 
     def parameters(self):
         return self.inner.parameters()
@@ -294,6 +286,19 @@ class _Recorder:
     @active.setter
     def active(self, value):
         self.inner.active = value
+
+
+class _Recorder(_Wrapping):
+    """Wraps an inference policy for ``evaluate_drop_rates`` and records, per env step, what the
+    policy is fed (observation, return-to-go, drop span) and the action it returns."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self.steps = []
+
+    def reset(self):
+        self.inner.reset()
+        self.steps = []
 
     def __call__(self, td):
         rec = {"observation": td["observation"].clone(), "return_to_go": td["return_to_go"].clone(),
@@ -490,7 +495,7 @@ def part_trajdata(args, out: Path, docs: Path) -> None:
 
 
 # -- part: kickstart -------------------------------------------------------------------------
-class _Lead:
+class _Lead(_Wrapping):
     """Plays ``lead[sub-env % episodes, t]`` for the first ``k`` steps instead of the policy's
     action, and writes it into the policy's context (so the context holds the actions taken)."""
 
@@ -498,24 +503,9 @@ class _Lead:
         self.inner, self.lead, self.k, self.episodes, self.add = inner, lead, k, episodes, add
         self.t = 0
 
-    def eval(self):
-        self.inner.eval()
-        return self
-
     def reset(self):
         self.inner.reset()
         self.t = 0
-
-    def parameters(self):
-        return self.inner.parameters()
-
-    @property
-    def active(self):
-        return self.inner.active
-
-    @active.setter
-    def active(self, value):
-        self.inner.active = value
 
     def __call__(self, td):
         from torchrl_defog.modules.context import record_action

@@ -17,7 +17,7 @@ from ._registry import METHOD_REGISTRY, family_for
 from .configs import RunConfig
 from .io import load_checkpoint
 
-__all__ = ["Agent", "load_agent"]
+__all__ = ["Agent", "load_agent", "build_policy"]
 
 
 @dataclass
@@ -37,9 +37,13 @@ def _inference_policy(cfg: RunConfig, policy):
     return METHOD_REGISTRY.get(cfg.method).inference_policy(cfg, policy)
 
 
-def _build_policy(cfg: RunConfig, stats, model_kwargs: dict):
+def build_policy(cfg: RunConfig, stats, model_kwargs: Optional[dict] = None):
+    """The actor network and its policy for ``cfg``: what the run's method builds with its env
+    family (``method="dt"`` reads no drop span; the TD3+BC methods get their MLP ``Actor``);
+    ``model_kwargs`` default to the method's for ``stats``."""
     method, family = METHOD_REGISTRY.get(cfg.method), family_for(cfg.env)
-    return method.build_policy(cfg, family, stats, model_kwargs)
+    kw = model_kwargs if model_kwargs is not None else method.model_kwargs(cfg, family, stats)
+    return method.build_policy(cfg, family, stats, kw)
 
 
 def load_agent(path: Union[str, Path], name: Optional[str] = None) -> Agent:
@@ -55,7 +59,7 @@ def load_agent(path: Union[str, Path], name: Optional[str] = None) -> Agent:
     try:
         cfg = RunConfig.from_dict(ck["config"])
         stats = DatasetStats.from_dict(ck["stats"])
-        _, policy = _build_policy(cfg, stats, ck["model_kwargs"])
+        _, policy = build_policy(cfg, stats, ck["model_kwargs"])
         policy.load_state_dict(ck["policy_state"])
     except (KeyError, TypeError, ValueError, RuntimeError) as err:
         detail = " ".join(str(err).split())

@@ -21,7 +21,8 @@ import torch
 from ._validation import PRECISIONS, check_device_name, check_precision
 
 __all__ = ["DEVICES", "PRECISIONS", "resolve_device", "resolve_precision", "autocast", "cpu_has_amx_bf16",
-           "cpu_has_fast_bf16", "check_precision_speed", "SlowPrecisionError", "check_compile", "SlowCompileError"]
+           "cpu_has_fast_bf16", "cpu_flags", "cpu_model", "check_precision_speed", "SlowPrecisionError",
+           "check_compile", "SlowCompileError"]
 
 #: What a bf16 step costs on a CPU without fast bf16 matmuls (measured, BENCHMARKS.md).
 SLOW_BF16_NOTE = ("a DeFog training step at 128/3/1, batch 64 measured 3446 ms in bf16 against 260 ms in fp32 "
@@ -75,10 +76,11 @@ def resolve_device(name: str = "auto") -> torch.device:
 
 def cpu_has_amx_bf16() -> bool:
     """Whether this CPU has AMX-BF16 (oneDNN then runs bf16 matmuls several times faster)."""
-    return "amx_bf16" in _cpu_flags()
+    return "amx_bf16" in cpu_flags()
 
 
-def _cpu_flags() -> set:
+def cpu_flags() -> set:
+    """The CPU's feature flags from ``/proc/cpuinfo`` (empty where it cannot be read)."""
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:
@@ -89,7 +91,8 @@ def _cpu_flags() -> set:
     return set()
 
 
-def _cpu_model() -> str:
+def cpu_model() -> str:
+    """The CPU model name from ``/proc/cpuinfo`` (``platform.processor()`` otherwise)."""
     import platform
 
     try:
@@ -104,7 +107,7 @@ def _cpu_model() -> str:
 
 def cpu_has_fast_bf16() -> bool:
     """Whether oneDNN has fast bf16 matmul kernels on this CPU (AMX-BF16 or AVX512-BF16)."""
-    flags = _cpu_flags()
+    flags = cpu_flags()
     return bool({"amx_bf16", "avx512_bf16"} & flags)
 
 
@@ -113,7 +116,7 @@ def check_precision_speed(precision: str, device: torch.device, *, allow_slow: b
     feature and the measured slowdown) unless ``allow_slow``."""
     if precision == "bf16" and torch.device(device).type == "cpu" and not allow_slow and not cpu_has_fast_bf16():
         raise SlowPrecisionError(
-            f"precision 'bf16' on {_cpu_model()}: no amx_bf16 or avx512_bf16 CPU flag, so bf16 matmuls run in "
+            f"precision 'bf16' on {cpu_model()}: no amx_bf16 or avx512_bf16 CPU flag, so bf16 matmuls run in "
             f"ATen's reference kernel ({SLOW_BF16_NOTE}); use precision fp32 or auto, or pass "
             "allow_slow_precision=True (CLI: --allow-slow-precision) to run it anyway"
         )

@@ -247,7 +247,7 @@ def test_explicit_bf16_on_a_cpu_without_fast_bf16_is_refused(fast, monkeypatch, 
     from torchrl_defog.configs import get_preset
     from torchrl_defog.trainers.recipe import train_run
 
-    monkeypatch.setattr(devices, "_cpu_flags", lambda: {"avx2", "amx_bf16"} if fast else {"avx2", "fma"})
+    monkeypatch.setattr(devices, "cpu_flags", lambda: {"avx2", "amx_bf16"} if fast else {"avx2", "fma"})
     cpu = torch.device("cpu")
     assert devices.cpu_has_fast_bf16() is fast and devices.cpu_has_amx_bf16() is fast
     assert resolve_precision("auto", cpu) == ("bf16" if fast else "fp32")

@@ -23,7 +23,7 @@ from typing import Optional, Union
 import torch
 
 from .._registry import family_for
-from ..agents import Agent, _inference_policy, load_agent
+from ..agents import Agent, _inference_policy, build_policy, load_agent  # noqa: F401  (re-exported: old imports)
 from ..configs import METHODS, RunConfig
 from ..lock import locked_run
 from .algorithms.base import Run, drop_schedule
@@ -41,14 +41,6 @@ def trunk_kwargs(cfg: RunConfig) -> dict:
     from ..families import trunk_kwargs as _trunk_kwargs
 
     return _trunk_kwargs(cfg)
-
-
-def build_policy(cfg: RunConfig, stats, model_kwargs: Optional[dict] = None):
-    """The actor network and its policy for ``cfg``: what the run's method builds with its env
-    family (``method="dt"`` reads no drop span; the TD3+BC methods get their MLP ``Actor``)."""
-    method, family = METHODS.get(cfg.method), family_for(cfg.env)
-    kw = model_kwargs if model_kwargs is not None else method.model_kwargs(cfg, family, stats)
-    return method.build_policy(cfg, family, stats, kw)
 
 
 def build_loss(cfg: RunConfig, policy, action_dim: int):

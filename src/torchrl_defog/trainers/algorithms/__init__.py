@@ -11,7 +11,8 @@ Examples:
 """
 from .base import (
     COMMON_FIELDS, DROP_FIELDS, FINETUNE_FIELDS, ONLINE_FIELDS, SEQUENCE_FIELDS, TD3BC_FIELDS, FreezeTrunkStage,
-    MainStage, Method, OnlineStage, Run, Stage, drop_schedule, for_method, get_method, register_method,
+    MainStage, Method, OnlineStage, ReadsDropSchedule, Run, Stage, drop_schedule, for_method, get_method,
+    register_method,
 )
 from .defog import DeFogMethod
 from .dt import DTMethod
@@ -19,6 +20,6 @@ from .td3bc import TD3BCMaskedMethod, TD3BCMethod
 
 __all__ = [
     "Method", "Stage", "MainStage", "FreezeTrunkStage", "OnlineStage", "Run", "register_method", "get_method",
-    "for_method", "drop_schedule", "DTMethod", "DeFogMethod", "TD3BCMethod", "TD3BCMaskedMethod", "COMMON_FIELDS",
+    "for_method", "drop_schedule", "ReadsDropSchedule", "DTMethod", "DeFogMethod", "TD3BCMethod", "TD3BCMaskedMethod", "COMMON_FIELDS",
     "SEQUENCE_FIELDS", "DROP_FIELDS", "FINETUNE_FIELDS", "ONLINE_FIELDS", "TD3BC_FIELDS",
 ]

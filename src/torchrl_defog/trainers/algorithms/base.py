@@ -22,7 +22,7 @@ from ..._registry import METHOD_REGISTRY
 
 __all__ = [
     "Method", "Stage", "MainStage", "FreezeTrunkStage", "OnlineStage", "Run", "register_method", "get_method",
-    "for_method", "drop_schedule", "COMMON_FIELDS", "SEQUENCE_FIELDS", "DROP_FIELDS", "FINETUNE_FIELDS", "ONLINE_FIELDS",
+    "for_method", "drop_schedule", "ReadsDropSchedule", "COMMON_FIELDS", "SEQUENCE_FIELDS", "DROP_FIELDS", "FINETUNE_FIELDS", "ONLINE_FIELDS",
     "TD3BC_FIELDS",
 ]
 
@@ -245,6 +245,14 @@ class Method:
     def default_online_drop_rate(self, cfg) -> float:
         return 0.0
 
+    def drop_process(self, cfg):
+        """The main stage's train-time drop process (0: none)."""
+        return 0.0
+
+    def max_delay(self, cfg) -> int:
+        """The main stage's train-time frame delays (0: none)."""
+        return 0
+
     # -- building -------------------------------------------------------------------------
     def model_kwargs(self, cfg, family, stats) -> dict:
         raise NotImplementedError
@@ -271,6 +279,18 @@ class Method:
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r})"
+
+
+class ReadsDropSchedule:
+    """Mixin of the methods that train on frame-dropped data: the main stage's drop process is
+    :func:`drop_schedule` (Bernoulli, linear or Markov) with ``cfg.max_delay`` delays. List it
+    before :class:`Method` (or its subclass) in the bases; add :data:`DROP_FIELDS` to ``reads``."""
+
+    def drop_process(self, cfg):
+        return drop_schedule(cfg)
+
+    def max_delay(self, cfg) -> int:
+        return cfg.max_delay
 
 
 def for_method(cfg, name: str):

@@ -5,13 +5,13 @@ from __future__ import annotations
 
 from typing import List
 
-from .base import DROP_FIELDS, FINETUNE_FIELDS, FreezeTrunkStage, MainStage, OnlineStage, Stage, drop_schedule
+from .base import DROP_FIELDS, FINETUNE_FIELDS, FreezeTrunkStage, MainStage, OnlineStage, ReadsDropSchedule, Stage
 from .dt import DTMethod
 
 __all__ = ["DeFogMethod"]
 
 
-class DeFogMethod(DTMethod):
+class DeFogMethod(ReadsDropSchedule, DTMethod):
     """DeFog: :class:`~.dt.DTMethod` with the drop-span input, the main stage's drop process
     (:func:`~.base.drop_schedule`: Bernoulli, linear or Markov, with optional delays) and the
     freeze-trunk stage.
@@ -34,12 +34,6 @@ class DeFogMethod(DTMethod):
         if cfg.online_steps is not None:
             out.append(OnlineStage())
         return out
-
-    def drop_process(self, cfg):
-        return drop_schedule(cfg)
-
-    def max_delay(self, cfg) -> int:
-        return cfg.max_delay
 
     def default_online_drop_rate(self, cfg) -> float:
         return float(cfg.drop_rate)

@@ -41,13 +41,6 @@ class DTMethod(Method):
     def build_policy(self, cfg, family, stats, model_kwargs: dict):
         return family.sequence_policy(cfg, stats, model_kwargs, drop_span_key=self.drop_span_key)
 
-    def drop_process(self, cfg):
-        """The main stage's train-time drop process (0: none)."""
-        return 0.0
-
-    def max_delay(self, cfg) -> int:
-        return 0
-
     def build(self, run: Run) -> None:
         import torch
 

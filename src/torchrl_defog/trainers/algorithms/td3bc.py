@@ -2,7 +2,7 @@
 frame-dropped data (Appendix C.1); the pieces are in :mod:`torchrl_defog.trainers.td3bc`."""
 from __future__ import annotations
 
-from .base import DROP_FIELDS, TD3BC_FIELDS, Method, Run, drop_schedule
+from .base import DROP_FIELDS, TD3BC_FIELDS, Method, ReadsDropSchedule, Run
 
 __all__ = ["TD3BCMethod", "TD3BCMaskedMethod"]
 
@@ -54,12 +54,6 @@ class TD3BCMethod(Method):
             raise ValueError(f"method {self.name!r} needs continuous actions; {family.name} env {cfg.env!r} has "
                              "discrete ones")
 
-    def drop_process(self, cfg):
-        return 0.0
-
-    def max_delay(self, cfg) -> int:
-        return 0
-
     def model_kwargs(self, cfg, family, stats) -> dict:
         return dict(obs_dim=int(stats.obs_dim), act_dim=int(stats.act_dim), hidden=int(cfg.td3bc_hidden))
 
@@ -103,16 +97,10 @@ class TD3BCMethod(Method):
         run.hooks.append(pieces.TD3BCActorHook(td3bc, target_updater, cfg.td3bc_policy_freq))
 
 
-class TD3BCMaskedMethod(TD3BCMethod):
+class TD3BCMaskedMethod(ReadsDropSchedule, TD3BCMethod):
     """TD3+BC on frame-dropped data: the agent learns on the observations it holds, under the
     main stage's drop process (Bernoulli at ``drop_rate``, linear from ``drop_rate_start``,
     ``markov_drop``, ``max_delay``), mask re-drawn every ``update_interval`` batches."""
 
     name = "td3bc_masked"
     reads = TD3BC_FIELDS | DROP_FIELDS
-
-    def drop_process(self, cfg):
-        return drop_schedule(cfg)
-
-    def max_delay(self, cfg) -> int:
-        return cfg.max_delay
