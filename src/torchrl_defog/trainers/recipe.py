@@ -25,6 +25,7 @@ import torch
 from .._registry import family_for
 from ..agents import Agent, _inference_policy, build_policy, load_agent  # noqa: F401  (re-exported: old imports)
 from ..configs import METHODS, RunConfig
+from ..families import trunk_kwargs  # noqa: F401  (moved there; re-exported for old imports)
 from ..lock import locked_run
 from .algorithms.base import Run, drop_schedule
 from .checkpoint import load_checkpoint, save_checkpoint
@@ -34,13 +35,6 @@ from .trainer import OfflineTrainer
 
 __all__ = ["train_run", "load_agent", "build_policy", "build_loss", "Agent", "drop_schedule", "run_device",
            "run_trainer"]
-
-
-def trunk_kwargs(cfg: RunConfig) -> dict:
-    """Moved to :func:`torchrl_defog.families.trunk_kwargs` (kept here for old imports)."""
-    from ..families import trunk_kwargs as _trunk_kwargs
-
-    return _trunk_kwargs(cfg)
 
 
 def build_loss(cfg: RunConfig, policy, action_dim: int):
