@@ -140,8 +140,17 @@ def _ensure_dataset(out: Path, setting: str, size=None) -> None:
     env, level = setting.split("-", 1)
     if (out / "data" / dataset_id_for(env, level)).exists():
         return
+    from torchrl_defog.errors import LockedError
+
+    path = out / "data" / dataset_id_for(env, level)
     try:
         collect_dataset(env, level, seed=0, out=out / "data", progress=False, **({"size": size} if size else {}))
+    except LockedError:  # another worker is making it (a FileExistsError too): wait for its rename
+        deadline = time.monotonic() + 3600
+        while not path.exists():
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(5)
     except FileExistsError:
         pass  # another worker made it meanwhile
 
@@ -156,7 +165,7 @@ def _job(setting: str, seed: int, run: str, out: str, budget: str, episodes: int
     from torchrl_defog.eval import evaluate_drop_rates
     from torchrl_defog.trainers.recipe import load_agent, train_run
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     out = Path(out)
     todo = [(a, f) for a, f in AGENTS_OF[run]
             if (agents is None or a in agents) and not _swept(out, setting, seed, run, a)]
@@ -171,24 +180,51 @@ def _job(setting: str, seed: int, run: str, out: str, budget: str, episodes: int
                 return f"{setting} seed {seed} {run}: SKIPPED: {cfg.init_from} not there after {wait_s:.0f} s"
             time.sleep(10)
     rd = run_dir(out, setting, seed, run)
-    trained = 0.0
+    _check_same_run(rd, cfg)
+    trained = trained_cpu = 0.0
     if not (rd / "final.pt").exists():
         try:
             train_run(cfg, rd, resume=(rd / "checkpoint.pt").exists() or (rd / "config.json").exists(),
                       progress=False)
         except LockedError as err:
             return f"{setting} seed {seed} {run}: SKIPPED (another process trains it): {err}"
-        trained = time.perf_counter() - t0
+        trained, trained_cpu = time.perf_counter() - t0, time.process_time() - c0
     for agent_name, fname in todo:
         agent = load_agent(rd / fname, name=agent_name)
         sweep = evaluate_drop_rates(agent.inference, cfg.env, drop_rates=rates, episodes=episodes,
                                     seed=1000 + seed, target_return=cfg.target_return,
                                     max_steps=max_steps, agent=agent_name, progress=False)
         sweep.to_json(sweep_path(out, setting, seed, run, agent_name))  # atomic
-    total = time.perf_counter() - t0
-    timing = {"train_s": round(trained, 1), "total_s": round(total, 1)}
-    (rd / "timing.json").write_text(json.dumps({"run": run, **timing}))
-    return f"{setting} seed {seed} {run}: done (train {trained:.0f} s, total {total:.0f} s)"
+    total, total_cpu = time.perf_counter() - t0, time.process_time() - c0
+    timing = {"run": run, "train_s": round(trained, 1), "total_s": round(total, 1),
+              "train_cpu_s": round(trained_cpu, 1), "total_cpu_s": round(total_cpu, 1),
+              "steps": cfg.steps, "cpu": _cpu_label()}
+    old = json.loads((rd / "timing.json").read_text()) if (rd / "timing.json").is_file() else {}
+    if old.get("train_s", 0) > 0 and not trained:  # a re-sweep keeps the training run's cost
+        timing.update({k: old[k] for k in ("train_s", "train_cpu_s", "cpu") if k in old})
+    (rd / "timing.json").write_text(json.dumps(timing))
+    return f"{setting} seed {seed} {run}: done (train {trained_cpu:.0f} CPU s, total {total_cpu:.0f} CPU s)"
+
+
+def _cpu_label() -> str:
+    """The CPU model and its widest vector ISA, as the cost table reports it."""
+    from torchrl_defog.devices import cpu_flags, cpu_model
+
+    flags = cpu_flags()
+    isa = ("AMX-BF16" if "amx_bf16" in flags else "AVX-512" if "avx512f" in flags
+           else "AVX2" if "avx2" in flags else "no AVX2")
+    return f"{cpu_model()} ({isa})"
+
+
+def _check_same_run(rd: Path, cfg) -> None:
+    """Refuse to resume or re-sweep a run directory trained with another step budget (e.g. the
+    TD3+BC runs of ``--td3bc-steps 3000`` when 30000 is asked for)."""
+    path = rd / "config.json"
+    if path.is_file():
+        have = json.loads(path.read_text()).get("steps")
+        if have is not None and have != cfg.steps:
+            raise ValueError(f"{rd}: trained with steps={have}, this grid asks for steps={cfg.steps}; "
+                             f"move the directory away or pass the matching --td3bc-steps")
 
 
 # -- report -----------------------------------------------------------------------------------
@@ -379,11 +415,6 @@ def jobs_for(args):
     for seed in args.seeds:  # seed-major: a finished seed is a complete figure
         for s in settings:
             for run in runs:
-                if run == "schedule":
-                    from torchrl_defog.configs import get_preset
-
-                    if get_preset(f"{s}-{args.budget}").drop_rate < 0.9:
-                        continue  # the variant is for the settings trained at 0.9
                 jobs.append((s, seed, run))
     # the finetune variants wait for their defog run: queue them last
     return sorted(jobs, key=lambda j: j[2].startswith("ft_"))
@@ -401,12 +432,14 @@ def main(argv=None) -> int:
     p.add_argument("--budget", default=None, choices=("small", "base"),
                    help="preset family (default: base; for a report, the runs' own)")
     p.add_argument("--episodes", type=int, default=10)
-    p.add_argument("--td3bc-steps", type=int, default=3000, help="TD3+BC critic updates")
+    p.add_argument("--td3bc-steps", type=int, default=30000,
+                   help="TD3+BC critic updates (10x the first table's 3000; the TD3+BC paper trains 1M)")
     p.add_argument("--max-steps", type=int, default=1000)
     p.add_argument("--rates", default="0,0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--wait", type=float, default=3600.0, help="seconds a finetune variant waits for its main stage")
-    p.add_argument("--out", default="outputs/results-base")
+    p.add_argument("--out", default="results/base",
+                   help="the results tree; its sweeps, configs and timings are committed (results/.gitignore)")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a config field of every run (smoke runs, probes)")
     p.add_argument("--dataset-size", default=None, help="collect_dataset size (e.g. tiny, for smoke runs)")
