@@ -144,10 +144,17 @@ def bench_training(config, variants, repeats, steps):
         torch.manual_seed(0)
         fns[v] = make_variant(v, cfg)
         fns[v](td)  # warm-up
-    times = {v: [] for v in variants}
-    cpu = {v: [] for v in variants}
+    floor_of = _floor_variant(variants) if DEVICE.type == "cpu" else None
+    timed = list(variants)
+    if floor_of is not None:  # the matmul floor is timed in the same alternation as the steps
+        torch.manual_seed(0)
+        fns["floor"] = gemm_replay(gemm_shapes(make_variant(floor_of, cfg), td))
+        fns["floor"](td)
+        timed.append("floor")
+    times = {v: [] for v in timed}
+    cpu = {v: [] for v in timed}
     for r in range(repeats):
-        order = variants if r % 2 == 0 else variants[::-1]
+        order = timed if r % 2 == 0 else timed[::-1]
         for v in order:
             sync()
             t0, c0 = time.perf_counter(), time.process_time()
@@ -161,9 +168,16 @@ def bench_training(config, variants, repeats, steps):
     print(f"\n[train] config={config} batch={cfg['batch']} K={K} ({repeats} repeats x {steps} steps)")
     for v in variants:
         ref = "odt" if v.startswith("o") and "odt" in med else "dt"
-        print(f"  {v:12s} wall {med[v] * 1e3:8.1f} ms/step ({1 / med[v]:6.2f} steps/s, "
-              f"{med[ref] / med[v]:.3f}x stock)   cpu {cmed[v] * 1e3:8.1f} ms/step "
-              f"({cmed[ref] / cmed[v]:.3f}x stock)")
+        vs, cvs = ((f", {med[ref] / med[v]:.3f}x stock", f" ({cmed[ref] / cmed[v]:.3f}x stock)")
+                   if ref in med else ("", ""))  # no stock variant in this run: no ratio
+        print(f"  {v:12s} wall {med[v] * 1e3:8.1f} ms/step ({1 / med[v]:6.2f} steps/s{vs})   "
+              f"cpu {cmed[v] * 1e3:8.1f} ms/step{cvs}")
+    if floor_of is not None:
+        paired = statistics.median(a / b for a, b in zip(times[floor_of], times["floor"]))
+        print(f"  matmul floor: {fns['floor'].n} GEMMs ({fns['floor'].flops / 1e9:.1f} GFLOP, the step's own shapes "
+              f"and strides) alone {med['floor'] * 1e3:.1f} ms ({fns['floor'].flops / med['floor'] / 1e9:.0f} GFLOP/s), "
+              f"timed in the same alternation; {floor_of} step = {med[floor_of] / med['floor']:.2f}x the floor "
+              f"(median of per-repeat ratios {paired:.2f}x)")
     return med
 
 
@@ -171,8 +185,9 @@ _GEMMS = ("mm", "addmm", "bmm", "baddbmm", "matmul", "linear")
 
 
 def gemm_shapes(step, td):
-    """The matrix products one training step runs (forward and backward), as ``(op, shapes)``,
-    captured with a TorchDispatchMode (the ATen calls, after autograd)."""
+    """The matrix products one training step runs (forward and backward), as
+    ``(op, [(shape, stride) or value, ...])``, captured with a TorchDispatchMode (the ATen calls,
+    after autograd)."""
     from torch.utils._python_dispatch import TorchDispatchMode
 
     seen = []
@@ -181,7 +196,8 @@ def gemm_shapes(step, td):
         def __torch_dispatch__(self, func, types, args=(), kwargs=None):
             name = func.overloadpacket.__name__
             if name in _GEMMS:
-                seen.append((name, tuple(tuple(a.shape) if isinstance(a, torch.Tensor) else a for a in args)))
+                seen.append((name, tuple((tuple(a.shape), a.stride()) if isinstance(a, torch.Tensor) else a
+                                         for a in args)))
             return func(*args, **(kwargs or {}))
 
     with Capture():
@@ -189,40 +205,34 @@ def gemm_shapes(step, td):
     return seen
 
 
-def gemm_floor(shapes, repeats=5, loops=3):
-    """Seconds the captured products take alone (fp32, same threads): the step's matmul floor."""
+def gemm_replay(shapes):
+    """A callable running the captured products once on random operands of the same shapes and
+    strides (fp32, same threads): the step's matmul floor. ``.n`` and ``.flops`` describe it."""
     ops = []
-    for name, shp in shapes:
-        tensors = [torch.randn(s, device=DEVICE) if isinstance(s, tuple) else s for s in shp]
+    for name, args in shapes:
+        tensors = []
+        for a in args:
+            if isinstance(a, tuple) and len(a) == 2 and isinstance(a[0], tuple):
+                shape, stride = a
+                size = 1 + sum((d - 1) * st for d, st in zip(shape, stride)) if all(shape) else 0
+                tensors.append(torch.randn(size, device=DEVICE).as_strided(shape, stride))
+            else:
+                tensors.append(a)
         ops.append((getattr(torch.ops.aten, name).default, tensors))
-    for fn, args in ops:  # warm-up
-        fn(*args)
-    times = []
-    for _ in range(repeats):
-        sync()
-        t0 = time.perf_counter()
-        for _ in range(loops):
-            for fn, args in ops:
-                fn(*args)
-        sync()
-        times.append((time.perf_counter() - t0) / loops)
-    return statistics.median(times)
+
+    def replay(_td=None):
+        for fn, args in ops:
+            fn(*args)
+
+    replay.n = len(ops)
+    replay.flops = sum(2 * _flops(n, [a[0] if isinstance(a, tuple) and len(a) == 2 and isinstance(a[0], tuple)
+                                      else a for a in args]) for n, args in shapes)
+    return replay
 
 
-def report_floor(config, variants, med):
-    """The fp32 step as a multiple of its own matmul floor (GEMM shapes timed alone, this run)."""
-    cfg = CONFIGS[config]
-    td = batch(cfg["batch"]).to(DEVICE)
-    name = "defog_fused" if "defog_fused" in variants else ("defog" if "defog" in variants else None)
-    if name is None:
-        return None
-    torch.manual_seed(0)
-    shapes = gemm_shapes(make_variant(name, cfg), td)
-    floor = gemm_floor(shapes)
-    flops = sum(2 * _flops(n, s) for n, s in shapes)
-    print(f"  matmul floor: {len(shapes)} GEMMs ({flops / 1e9:.1f} GFLOP) alone {floor * 1e3:.1f} ms "
-          f"({flops / floor / 1e9:.0f} GFLOP/s); {name} step = {med[name] / floor:.2f}x the floor")
-    return floor
+def _floor_variant(variants):
+    """The DeFog fp32 variant whose step is reported against its matmul floor, if any."""
+    return "defog_fused" if "defog_fused" in variants else ("defog" if "defog" in variants else None)
 
 
 def _flops(name, shapes):
@@ -312,9 +322,7 @@ def main():
         paper = config == "paper"
         repeats = args.repeats or (3 if args.quick or paper else 7)
         steps = args.steps or (1 if paper else (3 if args.quick else 10))
-        med = bench_training(config, variants, repeats, steps)
-        if DEVICE.type == "cpu":
-            report_floor(config, variants, med)
+        bench_training(config, variants, repeats, steps)
         if not args.no_inference:
             bench_inference(config, repeats, 10 if paper else (30 if args.quick else 100))
 

@@ -10,10 +10,22 @@ from torch.nn import functional as F
 __all__ = ["fast_dropout"]
 
 
+_INT64_MIN = -(2**63)
+
+
 def _keep_mask(shape: torch.Size, p: float, device) -> torch.Tensor:
-    """Bernoulli(1 - p) mask from 16 random bits per element (one 64-bit draw per 4 elements)."""
+    """Bernoulli(1 - p) mask from 16 random bits per element (one 64-bit draw per 4 elements).
+
+    The bits are those of ``torch.randint(-2**63, 2**63 - 1, ...)`` (the masks of the first
+    releases, so seeded runs keep their results), drawn without its per-element 64-bit modulo:
+    that ``randint`` returns ``-2**63 + (r % (2**64 - 1))`` for each raw draw ``r``, the
+    full-range ``random_(-2**63, None)`` returns ``r`` itself, and the two agree after flipping
+    the top bit (except for the one draw ``r = 2**64 - 1``, probability ``2**-64``). ~1.7x
+    faster on the AVX2 EPYC (benchmarks/BENCHMARKS.md).
+    """
     n = math.prod(shape)
-    bits = torch.randint(-(2**63), 2**63 - 1, ((n + 3) // 4,), dtype=torch.int64, device=device)
+    bits = torch.empty(((n + 3) // 4,), dtype=torch.int64, device=device).random_(_INT64_MIN, None)
+    bits.bitwise_xor_(_INT64_MIN)
     threshold = round(float(p) * 65536) - 32768  # keep iff the int16 draw >= threshold
     return (bits.view(torch.int16)[:n] >= threshold).view(shape)
 
@@ -41,7 +53,14 @@ def fast_dropout(x: torch.Tensor, p: float, training: bool = True) -> torch.Tens
     if x.device.type != "cpu":
         return F.dropout(x, p, True)
     keep = _keep_mask(x.shape, p, x.device)
-    return torch.where(keep, x * (1.0 / (1.0 - p)), torch.zeros((), dtype=x.dtype, device=x.device))
+    scale = 1.0 / (1.0 - p)
+    if x.dtype in (torch.float32, torch.float64):
+        # one multiply by a 0 / scale mask: its backward is one multiply too (``where`` and the
+        # scaling were two passes each way). Same values (``x * scale`` rounds the scale to
+        # x's dtype as the mask does); a dropped negative element is -0.0 instead of 0.0
+        return x * torch.mul(keep, torch.tensor(scale, dtype=x.dtype))
+    # bf16 / fp16: ``x * scale`` computes in fp32 before rounding, a mask in x's dtype would not
+    return torch.where(keep, x * scale, torch.zeros((), dtype=x.dtype, device=x.device))
 
 
 def module_dropout(x: torch.Tensor, module: nn.Dropout) -> torch.Tensor:

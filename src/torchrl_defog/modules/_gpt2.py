@@ -27,9 +27,11 @@ def _attention(q, k, v, allowed, dropout: nn.Dropout, scale: float) -> torch.Ten
     # per-element dropout; the same math with the fast mask
     T = q.shape[-2]
     if allowed is None:
-        allowed = torch.ones(T, T, dtype=torch.bool, device=q.device).tril()
+        hidden = torch.ones(T, T, dtype=torch.bool, device=q.device).triu(1)
+    else:
+        hidden = ~allowed
     scores = (q @ k.transpose(-1, -2)) * scale
-    scores = scores.masked_fill(~allowed, float("-inf"))
+    scores = scores.masked_fill_(hidden, float("-inf"))  # in place: the product is ours
     weights = torch.softmax(scores, dim=-1, dtype=torch.float32).to(q.dtype)
     return fast_dropout(weights, p) @ v
 
@@ -38,9 +40,12 @@ def _cast(t: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
     return t if t.dtype == dtype else t.to(dtype)
 
 
-def _linear(inp: torch.Tensor, conv: nn.Module, dtype: torch.dtype) -> torch.Tensor:
-    """HF's ``Conv1D`` (weight ``[in, out]``) with its parameters cast to ``dtype``."""
+def _linear(inp: torch.Tensor, conv: nn.Module, dtype: torch.dtype, relu: bool = False) -> torch.Tensor:
+    """HF's ``Conv1D`` (weight ``[in, out]``) with its parameters cast to ``dtype``; ``relu``
+    applies ReLU in place on the product (no second ``[tokens, n_inner]`` buffer)."""
     out = torch.addmm(_cast(conv.bias, dtype), inp.reshape(-1, inp.shape[-1]), _cast(conv.weight, dtype))
+    if relu:
+        out = torch.relu_(out)
     return out.view(*inp.shape[:-1], out.shape[-1])
 
 
@@ -66,7 +71,11 @@ def gpt2_block(
     y = y.transpose(1, 2).reshape(x_q.shape)
     x_q = x_q + module_dropout(_linear(y, attn.c_proj, dtype), attn.resid_dropout)
     mlp = blk.mlp
-    m = mlp.act(_linear(_norm(x_q, blk.ln_2, dtype), mlp.c_fc, dtype))
+    hx = _norm(x_q, blk.ln_2, dtype)
+    if type(mlp.act) is nn.ReLU:  # TorchRL's DT config: in place on the product
+        m = _linear(hx, mlp.c_fc, dtype, relu=True)
+    else:
+        m = mlp.act(_linear(hx, mlp.c_fc, dtype))
     return x_q + module_dropout(_linear(m, mlp.c_proj, dtype), mlp.dropout)
 
 
