@@ -67,7 +67,10 @@ AGENTS_OF = {
     "ft_action_head": [("DeFog f/action-head", "final.pt")],
     "schedule": [("DeFog 0-to-rate schedule", "final.pt"), ("DeFog 0-to-rate schedule (main)", "main.pt")],
 }
-MAIN_AGENTS = ("DeFog", "DeFog (main)", "DT", "TD3+BC", "TD3+BC (masked)")
+SCHEDULE = "DeFog 0-to-rate schedule"
+MAIN_AGENTS = ("DeFog", "DeFog (main)", SCHEDULE, "DT", "TD3+BC", "TD3+BC (masked)")
+VARIANTS = {"DeFog": "DeFog (main)", SCHEDULE: f"{SCHEDULE} (main)"}
+"""The DeFog variants whose claims the report checks, each with its main-stage agent (claim 3)."""
 MARKOV = (0.2, 0.9)
 LEARNED = 5.0
 """Normalised score at drop 0 below which claim 2 (retention at 0.8) is not judged."""
@@ -172,6 +175,8 @@ def _job(setting: str, seed: int, run: str, out: str, budget: str, episodes: int
     if not todo:
         return f"{setting} seed {seed} {run}: already done"
     _ensure_dataset(out, setting, dataset_size)
+    dataset_cpu = time.process_time() - c0
+    t0, c0 = time.perf_counter(), time.process_time()  # a run's cost leaves the dataset out
     cfg = run_config(setting, seed, run, out, budget, td3bc_steps, overrides)
     if cfg.init_from:  # the finetune variants start from the defog run's main stage
         deadline = time.monotonic() + wait_s
@@ -182,10 +187,10 @@ def _job(setting: str, seed: int, run: str, out: str, budget: str, episodes: int
     rd = run_dir(out, setting, seed, run)
     _check_same_run(rd, cfg)
     trained = trained_cpu = 0.0
+    resumed = (rd / "checkpoint.pt").exists() or (rd / "config.json").exists()
     if not (rd / "final.pt").exists():
         try:
-            train_run(cfg, rd, resume=(rd / "checkpoint.pt").exists() or (rd / "config.json").exists(),
-                      progress=False)
+            train_run(cfg, rd, resume=resumed, progress=False)
         except LockedError as err:
             return f"{setting} seed {seed} {run}: SKIPPED (another process trains it): {err}"
         trained, trained_cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -198,10 +203,11 @@ def _job(setting: str, seed: int, run: str, out: str, budget: str, episodes: int
     total, total_cpu = time.perf_counter() - t0, time.process_time() - c0
     timing = {"run": run, "train_s": round(trained, 1), "total_s": round(total, 1),
               "train_cpu_s": round(trained_cpu, 1), "total_cpu_s": round(total_cpu, 1),
-              "steps": cfg.steps, "cpu": _cpu_label()}
+              "steps": cfg.steps, "cpu": _cpu_label(), "resumed": bool(trained and resumed),
+              "dataset_cpu_s": round(dataset_cpu, 1)}
     old = json.loads((rd / "timing.json").read_text()) if (rd / "timing.json").is_file() else {}
     if old.get("train_s", 0) > 0 and not trained:  # a re-sweep keeps the training run's cost
-        timing.update({k: old[k] for k in ("train_s", "train_cpu_s", "cpu") if k in old})
+        timing.update({k: old[k] for k in ("train_s", "train_cpu_s", "cpu", "resumed") if k in old})
     (rd / "timing.json").write_text(json.dumps(timing))
     return f"{setting} seed {seed} {run}: done (train {trained_cpu:.0f} CPU s, total {total_cpu:.0f} CPU s)"
 
@@ -279,21 +285,23 @@ def budget_of(roots) -> str:
     return "/".join(sorted(names)) or "base"
 
 
-def claims(agg, setting):
-    """The paper's three claims on one setting: (name, pass or None if data missing, detail)."""
+def claims(agg, setting, defog="DeFog", main=None):
+    """The paper's three claims on one setting for the DeFog variant ``defog`` (its main-stage
+    agent ``main``, default ``VARIANTS[defog]``): (name, pass or None if data missing, detail)."""
     by = {(r["agent"], round(r["drop_rate"], 3)): r for r in agg if r["env"] == setting}
+    main = main or VARIANTS[defog]
 
     def m(agent, rate):
         r = by.get((agent, rate))
         return None if r is None else r["normalized_mean"]
 
     out = []
-    d0, t0 = m("DeFog", 0.0), m("DT", 0.0)
+    d0, t0 = m(defog, 0.0), m("DT", 0.0)
     if None in (d0, t0):
         out.append(("1", None, "missing"))
     else:
         out.append(("1", d0 >= t0 - 0.1 * abs(t0), f"{d0:.1f} vs {t0:.1f}"))
-    d8, t8 = m("DeFog", 0.8), m("DT", 0.8)
+    d8, t8 = m(defog, 0.8), m("DT", 0.8)
     if None in (d0, t0, d8, t8):
         out.append(("2", None, "missing"))
     elif d0 < LEARNED:  # keeping 100% of nothing is no robustness
@@ -302,17 +310,55 @@ def claims(agg, setting):
         kd, kt = d8 / d0 if d0 > 0 else float("nan"), t8 / t0 if t0 > 0 else float("nan")
         ok = d0 > 0 and t0 > 0 and kd >= 0.7 and kt <= 0.4
         out.append(("2", ok, f"DeFog {100 * kd:.0f}%, DT {100 * kt:.0f}%"))
-    rates = sorted({k[1] for k in by if k[0] == "DeFog"})
-    pairs = [(m("DeFog", r), m("DeFog (main)", r)) for r in rates]
+    rates = sorted({k[1] for k in by if k[0] == defog})
+    pairs = [(m(defog, r), m(main, r)) for r in rates]
     if not rates or any(None in p for p in pairs):
         out.append(("3", None, "missing"))
     else:
         diffs = [a - b for a, b in pairs]
         high = [a - b for (a, b), r in zip(pairs, rates) if r >= 0.7]
         mean_all, mean_high = sum(diffs) / len(diffs), sum(high) / max(len(high), 1)
-        ok = mean_all >= -0.05 * max(abs(m("DeFog (main)", 0.0)), 1.0) and mean_high > 0
+        ok = mean_all >= -0.05 * max(abs(m(main, 0.0)), 1.0) and mean_high > 0
         out.append(("3", ok, f"{mean_all:+.1f} all, {mean_high:+.1f} at >= 0.7"))
     return out
+
+
+def _mean_over_rates(agg, setting, agent):
+    vals = [r["normalized_mean"] for r in agg if r["env"] == setting and r["agent"] == agent]
+    return sum(vals) / len(vals) if vals else None
+
+
+def schedule_verdict(agg, settings, min_seeds=3):
+    """Issue #25's rule for the 0-to-rate schedule: does it beat the constant rate on the mean
+    over test rates on at least 6 of 9 settings without losing claim 1 where the constant rate
+    has it? Returns (lines of the section, decision True / False / None while settings or
+    seeds, fewer than ``min_seeds`` per agent, are missing)."""
+    lines = ["| setting | DeFog (constant) mean | schedule mean | schedule better | claim 1 constant | claim 1 schedule | seeds (constant / schedule) |",
+             "|---|---|---|---|---|---|---|"]
+    wins, lost, complete, thin = 0, [], 0, 0
+    for s in settings:
+        a, b = _mean_over_rates(agg, s, "DeFog"), _mean_over_rates(agg, s, SCHEDULE)
+        if a is None or b is None:
+            continue
+        complete += 1
+        c_const, c_sched = claims(agg, s)[0][1], claims(agg, s, SCHEDULE)[0][1]
+        wins += b > a
+        if c_const and c_sched is False:
+            lost.append(s)
+        seeds = lambda ag: max((r["seeds"] for r in agg if r["env"] == s and r["agent"] == ag), default=0)  # noqa: E731
+        cell = lambda ok: "PASS" if ok else "FAIL" if ok is not None else "n/a"  # noqa: E731
+        thin += min(seeds("DeFog"), seeds(SCHEDULE)) < min_seeds
+        lines.append(f"| {s} | {a:.1f} | {b:.1f} | {'yes' if b > a else 'no'} | {cell(c_const)} | {cell(c_sched)} | "
+                     f"{seeds('DeFog')} / {seeds(SCHEDULE)} |")
+    decision = None if complete < len(settings) or thin else (wins >= 6 and not lost)
+    verdict = (f"The schedule beats the constant rate on {wins} of {complete} settings with both agents"
+               + (f" and loses claim 1 on {', '.join(lost)}" if lost else ", losing claim 1 nowhere")
+               + ". Rule (issue #25): at least 6 of 9 and no claim 1 lost. ")
+    verdict += (f"Not decided yet: {len(settings) - complete} of {len(settings)} settings missing, "
+                f"{thin} with fewer than {min_seeds} seeds." if decision is None
+                else "Decision: the schedule becomes the base presets' default." if decision
+                else "Decision: the constant rate stays the default.")
+    return lines + ["", verdict], decision
 
 
 def _table(agg, setting, agents):
@@ -342,6 +388,40 @@ def _timing(roots):
             t = json.loads((rd / "timing.json").read_text())
             per_run.setdefault(t.get("run", rd.name), []).append(t)
     return per_run
+
+
+def finished_files(out: Path) -> list:
+    """What a results tree keeps in git: each finished run's (one with a ``timing.json``)
+    ``config.json``, ``timing.json`` and sweeps, and the report files. A run still training is
+    left out: its ``config.json`` alone would make a fresh clone resume a run with no checkpoint."""
+    files = []
+    for timing in sorted(out.glob("runs/*/seed*/*/timing.json")):
+        rd = timing.parent
+        files += [rd / "config.json", timing] + sorted((rd / "sweeps").glob("*.json"))
+    files += [f for f in sorted(out.glob("*")) if f.suffix in (".md", ".json", ".png") and f.is_file()]
+    return [f for f in files if f.exists()]
+
+
+def cost_table(timing) -> list:
+    """The cost-per-run section: process CPU seconds of one thread (training alone, and with the
+    sweeps), per run kind and CPU; runs resumed in a later process, and runs whose number
+    includes collecting their dataset (``dataset_in_train``, the first runs of this tree), count
+    in ``runs`` and the hours but not in the means. Timings of the first tables, which only
+    had wall seconds, are reported as such."""
+    lines = ["## Cost per run (one CPU thread; training, and training + sweeps)", "",
+             "| run | CPU | runs | train CPU s (mean) | total CPU s (mean) | CPU hours (all runs, total) |",
+             "|---|---|---|---|---|---|"]
+    for run, ts in sorted(timing.items()):
+        for cpu in sorted({t.get("cpu", "not recorded") for t in ts}):
+            sel = [t for t in ts if t.get("cpu", "not recorded") == cpu]
+            cpu_s = "train_cpu_s" in sel[0]
+            tk, sk = ("train_cpu_s", "total_cpu_s") if cpu_s else ("train_s", "total_s")
+            whole = [t for t in sel if t.get(tk, 0) > 0 and not (t.get("resumed") or t.get("dataset_in_train"))]
+            unit = "" if cpu_s else " (wall s)"
+            mean = lambda k: f"{sum(t[k] for t in whole) / len(whole):.0f}{unit}" if whole else "-"  # noqa: E731
+            hours = sum(t.get(sk, 0) for t in sel) / 3600
+            lines.append(f"| {run} | {cpu} | {len(sel)} | {mean(tk)} | {mean(sk)} | {hours:.2f} |")
+    return lines + [""]
 
 
 def write_report(out: Path, budget: str, command: str, roots=None) -> Path:
@@ -375,31 +455,33 @@ def write_report(out: Path, budget: str, command: str, roots=None) -> Path:
         "1: DeFog at drop 0 within 10% of DT at 0 (or above). 2: DeFog keeps >= 70% of its drop-0 score",
         "at 0.8 while DT keeps <= 40%. 3: finetuning does not hurt on average and helps at >= 0.7.",
         "",
-        "| setting | claim 1 | claim 2 | claim 3 |",
-        "|---|---|---|---|",
+        f"Each claim for the paper's constant train rate (DeFog) and for the 0-to-rate schedule",
+        f"({SCHEDULE}), side by side.",
+        "",
+        "| setting | claim 1 | claim 2 | claim 3 | schedule: claim 1 | schedule: claim 2 | schedule: claim 3 |",
+        "|---|---|---|---|---|---|---|",
     ]
     for s in present:
-        cells = [("PASS" if ok else "FAIL" if ok is not None else "n/a") + f" ({d})" for _, ok, d in claims(agg, s)]
+        cells = [("PASS" if ok else "FAIL" if ok is not None else "n/a") + f" ({d})"
+                 for defog in VARIANTS for _, ok, d in claims(agg, s, defog)]
         lines.append(f"| {s} | " + " | ".join(cells) + " |")
     lines.append("")
+    if any(r["agent"] == SCHEDULE for r in agg):
+        verdict, _ = schedule_verdict(agg, settings + [s for s in present if s not in settings])
+        lines += ["## The 0-to-rate schedule against the constant rate (mean over test rates)", ""] + verdict + [""]
     for s in present:
         lines += [f"## {s}", ""] + _table(agg, s, list(MAIN_AGENTS)) + [""]
-    extra = sorted({r["agent"] for r in agg} - set(MAIN_AGENTS))
+    extra = sorted({r["agent"] for r in agg} - set(MAIN_AGENTS) - set(VARIANTS.values()))
     ablation_settings = [s for s in present if any(r["env"] == s and r["agent"] in extra for r in agg)]
     for s in ablation_settings:
-        ab_agents = ["DeFog", "DeFog (main)"] + extra
+        ab_agents = [a for pair in VARIANTS.items() for a in pair] + extra
         png = plot_drop_grid([r for r in agg if r["env"] == s and r["agent"] in ab_agents],
                              out / f"ablation_{s}.png", panels=[s], agents=ab_agents, ncols=1,
                              title=f"{s}: ablations")
         lines += [f"## Ablations on {s}", "", f"![ablations]({png.name})", ""] + _table(agg, s, ab_agents) + [""]
     timing = _timing(roots)
     if timing:
-        lines += ["## Cost per run (one CPU thread, training + sweeps)", "", "| run | runs | train s (mean) | total s (mean) |",
-                  "|---|---|---|---|"]
-        for run, ts in sorted(timing.items()):
-            tr = [t["train_s"] for t in ts if t["train_s"] > 0]
-            lines.append(f"| {run} | {len(ts)} | {sum(tr) / max(len(tr), 1):.0f} | {sum(t['total_s'] for t in ts) / len(ts):.0f} |")
-        lines.append("")
+        lines += cost_table(timing)
     path = out / "RESULTS.md"
     path.write_text("\n".join(lines))
     (out / "summary.json").write_text(json.dumps(agg, indent=2))
@@ -447,7 +529,15 @@ def main(argv=None) -> int:
     p.add_argument("--from", dest="roots", nargs="+", default=None, metavar="DIR",
                    help="build the report over the run directories under these folders (Hydra sweep dirs, "
                         "defog train outputs), train nothing")
+    p.add_argument("--list-finished", action="store_true",
+                   help="print the files of --out to commit (finished runs' config, timing and sweeps, "
+                        "the report), one per line, and exit: "
+                        "python benchmarks/results.py --list-finished | xargs -d '\\n' git add")
     args = p.parse_args(argv)
+    if args.list_finished:
+        for path in finished_files(Path(args.out)):
+            print(path)
+        return 0
     from torchrl_defog.configs import RunConfig, parse_override
 
     overrides = {}

@@ -138,3 +138,89 @@ def test_bad_set_is_refused(results, capsys):
     with pytest.raises(SystemExit):
         results.main(["--set", "nosuchfield=1", "--report-only"])
     assert "unknown config field 'nosuchfield'" in capsys.readouterr().err
+
+
+def _rows(agent, env, ys, rates=(0.0, 0.7, 0.8)):
+    return [{"agent": agent, "env": env, "drop_rate": d, "normalized_mean": y, "seeds": 3} for d, y in zip(rates, ys)]
+
+
+def test_claims_of_the_schedule_variant_use_its_own_main_stage(results):
+    S = results.SCHEDULE
+    agg = (_rows(S, "s", [80, 70, 60]) + _rows(f"{S} (main)", "s", [80, 60, 50]) + _rows("DT", "s", [85, 40, 30])
+           + _rows("DeFog", "s", [3, 3, 3]) + _rows("DeFog (main)", "s", [90, 90, 90]))
+    assert [ok for _, ok, _ in results.claims(agg, "s", S)] == [True, True, True]
+    assert [ok for _, ok, _ in results.claims(agg, "s")] == [False, None, False]  # the constant-rate agents
+
+
+def test_schedule_verdict_rule(results):
+    S, settings = results.SCHEDULE, [f"s{i}" for i in range(9)]
+
+    def agg(better, lose_claim1=()):
+        rows = []
+        for i, s in enumerate(settings):
+            rows += _rows("DT", s, [50, 10, 5]) + _rows("DeFog", s, [50, 40, 35]) + _rows("DeFog (main)", s, [50, 40, 35])
+            sched = [52, 45, 40] if i < better else [50, 30, 25]
+            if s in lose_claim1:
+                sched = [30, 80, 80]  # a better mean, but claim 1 lost at drop 0
+            rows += _rows(S, s, sched) + _rows(f"{S} (main)", s, sched)
+        return rows
+
+    lines, decision = results.schedule_verdict(agg(6), settings)
+    assert decision is True and "beats the constant rate on 6 of 9" in lines[-1]
+    assert "| s0 | 41.7 | 45.7 | yes | PASS | PASS | 3 / 3 |" in lines
+    assert results.schedule_verdict(agg(5), settings)[1] is False
+    lines, decision = results.schedule_verdict(agg(6, lose_claim1=("s8",)), settings)
+    assert decision is False and "loses claim 1 on s8" in lines[-1] and "7 of 9" in lines[-1]
+    partial = [r for r in agg(9) if not (r["env"] == "s3" and r["agent"] == S)]
+    lines, decision = results.schedule_verdict(partial, settings)
+    assert decision is None and "8 of 8" in lines[-1] and "1 of 9 settings missing, 0 with fewer" in lines[-1]
+    thin = [dict(r, seeds=2) if r["env"] == "s0" else r for r in agg(9)]  # two seeds on one setting
+    lines, decision = results.schedule_verdict(thin, settings)
+    assert decision is None and "0 of 9 settings missing, 1 with fewer than 3 seeds" in lines[-1]
+
+
+def test_cost_table_counts_cpu_seconds_of_whole_runs(results):
+    cpu = "AMD EPYC (AVX2)"
+    timing = {"defog": [
+        {"run": "defog", "train_cpu_s": 400.0, "total_cpu_s": 480.0, "cpu": cpu},
+        {"run": "defog", "train_cpu_s": 500.0, "total_cpu_s": 560.0, "cpu": cpu},
+        {"run": "defog", "train_cpu_s": 100.0, "total_cpu_s": 180.0, "cpu": cpu, "resumed": True},
+        {"run": "defog", "train_cpu_s": 900.0, "total_cpu_s": 980.0, "cpu": cpu, "dataset_in_train": True},
+    ], "dt": [{"run": "dt", "train_s": 235.0, "total_s": 252.0}]}
+    lines = results.cost_table(timing)
+    assert f"| defog | {cpu} | 4 | 450 | 520 | 0.61 |" in lines  # means of the two whole runs, hours of all four
+    assert "| dt | not recorded | 1 | 235 (wall s) | 252 (wall s) | 0.07 |" in lines
+
+
+def test_a_run_dir_of_another_budget_is_refused(results, tmp_path):
+    from torchrl_defog.configs import get_preset
+
+    rd = tmp_path / "td3bc"
+    rd.mkdir()
+    (rd / "config.json").write_text(json.dumps({"steps": 3000}))
+    with pytest.raises(ValueError, match="trained with steps=3000, this grid asks for steps=30000"):
+        results._check_same_run(rd, get_preset("hopper-medium-base").replace(steps=30000))
+    results._check_same_run(rd, get_preset("hopper-medium-base").replace(steps=3000))  # the same budget: fine
+
+
+def test_the_schedule_runs_on_every_setting(results):
+    import argparse
+
+    args = argparse.Namespace(envs=list(results.ENVS), levels=list(results.LEVELS), seeds=[0], runs=["schedule"],
+                              agents=None, budget="base")
+    assert len(results.jobs_for(args)) == 9
+
+
+def test_finished_files_are_what_git_keeps(results, tmp_path):
+    out = tmp_path / "base"
+    done = _run(out / "runs" / "hopper-medium" / "seed0", "defog", 0, {"DeFog": {0.0: [1, 2]}})
+    (done / "timing.json").write_text("{}")
+    (done / "final.pt").write_bytes(b"x")
+    training = _run(out / "runs" / "hopper-medium" / "seed1", "defog", 1, {})  # no timing.json yet
+    (out / "RESULTS.md").write_text("r")
+    files = results.finished_files(out)
+    assert files == [done / "config.json", done / "timing.json", done / "sweeps" / "DeFog.json", out / "RESULTS.md"]
+    assert training / "config.json" not in files
+    # and results/.gitignore ignores what is not on the list
+    ignore = (ROOT / "results" / ".gitignore").read_text()
+    assert "!**/sweeps/*.json" in ignore and "!config.json" in ignore and "data/" in ignore
