@@ -71,6 +71,8 @@ SCHEDULE = "DeFog 0-to-rate schedule"
 MAIN_AGENTS = ("DeFog", "DeFog (main)", SCHEDULE, "DT", "TD3+BC", "TD3+BC (masked)")
 VARIANTS = {"DeFog": "DeFog (main)", SCHEDULE: f"{SCHEDULE} (main)"}
 """The DeFog variants whose claims the report checks, each with its main-stage agent (claim 3)."""
+TABLE_AGENTS = MAIN_AGENTS[:3] + (VARIANTS[SCHEDULE],) + MAIN_AGENTS[3:]
+"""The rows of each setting's table: the grid's agents and the schedule's main stage."""
 MARKOV = (0.2, 0.9)
 LEARNED = 5.0
 """Normalised score at drop 0 below which claim 2 (retention at 0.8) is not judged."""
@@ -470,7 +472,7 @@ def write_report(out: Path, budget: str, command: str, roots=None) -> Path:
         verdict, _ = schedule_verdict(agg, settings + [s for s in present if s not in settings])
         lines += ["## The 0-to-rate schedule against the constant rate (mean over test rates)", ""] + verdict + [""]
     for s in present:
-        lines += [f"## {s}", ""] + _table(agg, s, list(MAIN_AGENTS)) + [""]
+        lines += [f"## {s}", ""] + _table(agg, s, list(TABLE_AGENTS)) + [""]
     extra = sorted({r["agent"] for r in agg} - set(MAIN_AGENTS) - set(VARIANTS.values()))
     ablation_settings = [s for s in present if any(r["env"] == s and r["agent"] in extra for r in agg)]
     for s in ablation_settings:

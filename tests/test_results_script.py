@@ -224,3 +224,21 @@ def test_finished_files_are_what_git_keeps(results, tmp_path):
     # and results/.gitignore ignores what is not on the list
     ignore = (ROOT / "results" / ".gitignore").read_text()
     assert "!**/sweeps/*.json" in ignore and "!config.json" in ignore and "data/" in ignore
+
+
+def test_the_committed_results_tree_rebuilds_its_report(results, tmp_path):
+    """results/base in git (finished runs' configs, timings, sweeps) gives a report on any clone,
+    and every finished run there says which CPU it ran on."""
+    tree = ROOT / "results" / "base"
+    finished = sorted(tree.glob("runs/*/seed*/*/timing.json"))
+    if not finished:
+        pytest.skip("no finished run committed yet")
+    shutil.copytree(tree / "runs", tmp_path / "runs", ignore=shutil.ignore_patterns("*.pt", "logs", ".lock"))
+    assert results.main(["--from", str(tmp_path / "runs"), "--out", str(tmp_path / "rep")]) == 0
+    report = (tmp_path / "rep" / "RESULTS.md").read_text()
+    for timing in finished:
+        t = json.loads(timing.read_text())
+        assert t["cpu"] and t["total_cpu_s"] > 0
+        assert f"| {t['run']} | {t['cpu']} |" in report
+        for sweep in (timing.parent / "sweeps").glob("*.json"):
+            assert f"| {sweep.stem.replace('_', '/')} |" in report  # each agent has a row
