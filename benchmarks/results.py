@@ -205,13 +205,28 @@ def _job(setting: str, seed: int, run: str, out: str, budget: str, episodes: int
     total, total_cpu = time.perf_counter() - t0, time.process_time() - c0
     timing = {"run": run, "train_s": round(trained, 1), "total_s": round(total, 1),
               "train_cpu_s": round(trained_cpu, 1), "total_cpu_s": round(total_cpu, 1),
-              "steps": cfg.steps, "cpu": _cpu_label(), "resumed": bool(trained and resumed),
+              "steps": cfg.steps, "cpu": _cpu_label(), "code": _code_version(), "resumed": bool(trained and resumed),
               "dataset_cpu_s": round(dataset_cpu, 1)}
     old = json.loads((rd / "timing.json").read_text()) if (rd / "timing.json").is_file() else {}
     if old.get("train_s", 0) > 0 and not trained:  # a re-sweep keeps the training run's cost
         timing.update({k: old[k] for k in ("train_s", "train_cpu_s", "cpu", "resumed") if k in old})
     (rd / "timing.json").write_text(json.dumps(timing))
     return f"{setting} seed {seed} {run}: done (train {trained_cpu:.0f} CPU s, total {total_cpu:.0f} CPU s)"
+
+
+def _code_version() -> str:
+    """The commit the run's code came from (``+dirty`` with uncommitted changes under src/)."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    try:
+        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True,
+                             check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--", "src"], cwd=root, capture_output=True,
+                               text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return rev + ("+dirty" if dirty else "")
 
 
 def _cpu_label() -> str:

@@ -287,3 +287,44 @@ def test_vanilla_dt_actor_loads_into_defog_actor_with_defaults():
     x = inputs(2, 3)
     args = (x["observation"], x["action"], x["return_to_go"])
     torch.testing.assert_close(defog(*args), vanilla(*args))
+
+
+@pytest.mark.parametrize("with_mask", [False, True])
+@pytest.mark.parametrize("training", [False, True])
+def test_state_only_last_block_equals_all_tokens(with_mask, training):
+    """``state_only=True`` computes the last block for the state tokens alone: the same state
+    features (bit for bit on CPU, dropout included: the masks are the whole block's, read at the
+    state rows, and the generator ends where it would), gradients equal up to summation order."""
+    cfg = tiny_config(dropout=0.1)
+    cfg.n_layer = 2
+    m = DropSpanDecisionTransformer(OBS, ACT, cfg, max_drop_span=8).train(training)
+    x = inputs(4)
+    x.pop("timestep")
+    mask = torch.ones(4, K, dtype=torch.bool)
+    mask[0, K // 2:] = False
+    kw = {"mask": mask} if with_mask else {}
+    params = [p for p in m.parameters() if p.requires_grad]
+    torch.manual_seed(3)
+    full = m.tokens(**x, **kw)[..., 1, :]
+    after_full = torch.rand(4)
+    g_full = torch.autograd.grad(full.square().sum(), params, allow_unused=True)
+    torch.manual_seed(3)
+    state = m.tokens(**x, **kw, state_only=True)
+    after_state = torch.rand(4)
+    g_state = torch.autograd.grad(state.square().sum(), params, allow_unused=True)
+    assert state.shape == (4, K, m.hidden_size)
+    assert torch.equal(state, full)
+    assert torch.equal(after_state, after_full)
+    for a, b in zip(g_full, g_state):
+        assert (a is None) == (b is None)
+        if a is not None:
+            torch.testing.assert_close(b, a, rtol=1e-5, atol=1e-6)
+    torch.manual_seed(3)
+    assert torch.equal(m(**x, **kw), full)  # forward takes the state-rows path
+
+
+def test_state_only_on_the_hf_trunk_is_the_state_slice():
+    m = model(fast_trunk=False)
+    x = inputs(2)
+    x.pop("timestep")
+    torch.testing.assert_close(m.tokens(**x, state_only=True), m.tokens(**x)[..., 1, :], rtol=0, atol=0)

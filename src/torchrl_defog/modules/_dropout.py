@@ -24,19 +24,27 @@ def _keep_mask(shape: torch.Size, p: float, device) -> torch.Tensor:
     faster on the AVX2 EPYC (benchmarks/BENCHMARKS.md).
     """
     n = math.prod(shape)
-    bits = torch.empty(((n + 3) // 4,), dtype=torch.int64, device=device).random_(_INT64_MIN, None)
-    bits.bitwise_xor_(_INT64_MIN)
+    if torch.compiler.is_compiling():  # dynamo has no full-range random_: the same bits, traced
+        bits = torch.randint(_INT64_MIN, 2**63 - 1, ((n + 3) // 4,), dtype=torch.int64, device=device)
+    else:
+        bits = torch.empty(((n + 3) // 4,), dtype=torch.int64, device=device).random_(_INT64_MIN, None)
+        bits.bitwise_xor_(_INT64_MIN)
     threshold = round(float(p) * 65536) - 32768  # keep iff the int16 draw >= threshold
     return (bits.view(torch.int16)[:n] >= threshold).view(shape)
 
 
-def fast_dropout(x: torch.Tensor, p: float, training: bool = True) -> torch.Tensor:
+def fast_dropout(x: torch.Tensor, p: float, training: bool = True, rows=None) -> torch.Tensor:
     """``F.dropout`` with a cheaper mask on CPU (``p`` resolved to 1/65536; same expectation).
 
     On CPU, ATen draws one Mersenne-Twister number per element, which made dropout ~20% of a
     small model's training step; here one 64-bit draw gives four 16-bit uniforms. Masks come
     from the global torch generator (``torch.manual_seed`` fixes them). Other devices use
     ``F.dropout``.
+
+    ``rows=(T, index)``: ``x`` holds the rows ``index`` (a slice or index tensor of dimension
+    -2) of a ``T``-row tensor; the mask is drawn for all ``T`` rows and read at ``index``, so
+    the generator moves on exactly as for the whole tensor and the kept rows get the masks they
+    would have had there (on CPU; other devices draw for ``x`` alone).
 
     Examples:
         >>> import torch
@@ -52,7 +60,11 @@ def fast_dropout(x: torch.Tensor, p: float, training: bool = True) -> torch.Tens
         return x * 0.0
     if x.device.type != "cpu":
         return F.dropout(x, p, True)
-    keep = _keep_mask(x.shape, p, x.device)
+    if rows is None:
+        keep = _keep_mask(x.shape, p, x.device)
+    else:
+        full_rows, index = rows
+        keep = _keep_mask(torch.Size((*x.shape[:-2], int(full_rows), x.shape[-1])), p, x.device)[..., index, :]
     scale = 1.0 / (1.0 - p)
     if x.dtype in (torch.float32, torch.float64):
         # one multiply by a 0 / scale mask: its backward is one multiply too (``where`` and the
@@ -63,7 +75,7 @@ def fast_dropout(x: torch.Tensor, p: float, training: bool = True) -> torch.Tens
     return torch.where(keep, x * scale, torch.zeros((), dtype=x.dtype, device=x.device))
 
 
-def module_dropout(x: torch.Tensor, module: nn.Dropout) -> torch.Tensor:
-    """:func:`fast_dropout` with ``module``'s own ``p`` and train / eval flag."""
+def module_dropout(x: torch.Tensor, module: nn.Dropout, rows=None) -> torch.Tensor:
+    """:func:`fast_dropout` with ``module``'s own ``p`` and train / eval flag (``rows`` as there)."""
     # follows the module's own p and train/eval flag (freeze_trunk may change either)
-    return fast_dropout(x, module.p, module.training)
+    return fast_dropout(x, module.p, module.training, rows)

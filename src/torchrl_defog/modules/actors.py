@@ -113,9 +113,10 @@ class _DeFogActorBase(nn.Module):
     def _features(self, observation, action, return_to_go, drop_span, timestep, mask):
         """State-token features and, with aux heads, next (normalised) state / rtg predictions."""
         drop_span = self._masked_span(observation, action, return_to_go, drop_span)
+        if not self.aux_heads:  # the action head reads the state tokens only
+            return self.transformer.tokens(observation, action, return_to_go, drop_span, timestep, mask,
+                                           state_only=True), ()
         x = self.transformer.tokens(observation, action, return_to_go, drop_span, timestep, mask)
-        if not self.aux_heads:
-            return x[..., 1, :], ()
         # as in the DT paper, the action token a_t predicts s_{t+1} and g_{t+1}
         action_tokens = x[..., 2, :]
         return x[..., 1, :], (

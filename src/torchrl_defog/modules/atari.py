@@ -75,16 +75,18 @@ class PixelDropSpanDecisionTransformer(DropSpanDecisionTransformer):
         # the parent embeds the encoder's features as the state token; no extra linear map
         self.embed_state = nn.Identity()
 
-    def tokens(self, observation, action, return_to_go, drop_span=None, timestep=None, mask=None, position=None):
+    def tokens(self, observation, action, return_to_go, drop_span=None, timestep=None, mask=None, position=None,
+               state_only=False):
         """Trunk outputs ``[*batch, K, 3, n_embd]``; ``observation`` is ``[*batch, K, C, H, W]``
-        (``position``: the state token of that slot only, as the parent's ``tokens``)."""
+        (``position``, ``state_only``: as the parent's ``tokens``)."""
         if observation.ndim < 4 or tuple(observation.shape[-3:]) != self.frame_shape:
             raise ValueError(
                 f"observation must be [*batch, K, {', '.join(map(str, self.frame_shape))}] frames, "
                 f"got shape {tuple(observation.shape)}."
             )
         features = self.frame_encoder(observation)
-        return super().tokens(features, action, return_to_go, drop_span, timestep, mask, position=position)
+        return super().tokens(features, action, return_to_go, drop_span, timestep, mask, position=position,
+                              state_only=state_only)
 
 
 class DiscreteDeFogActor(_DeFogActorBase):

@@ -205,13 +205,21 @@ class DropSpanDecisionTransformer(DecisionTransformer):
         timestep: torch.Tensor | None = None,
         mask: torch.Tensor | None = None,
         position: torch.Tensor | None = None,
+        state_only: bool = False,
     ) -> torch.Tensor:
         """Trunk outputs for all tokens, ``[*batch, K, 3, n_embd]`` in order (rtg, state, action).
 
         With ``position`` (int64 ``[*batch]``): only the state-token feature of that slot of each
         context, ``[*batch, n_embd]`` (``tokens(...)[..., position, 1, :]``), the last block then
         computed for that one token (in eval mode on the fast trunk): what one action per env
-        step needs (:class:`~torchrl_defog.modules.DeFogInferenceWrapper`)."""
+        step needs (:class:`~torchrl_defog.modules.DeFogInferenceWrapper`).
+
+        With ``state_only=True``: the state-token features of every slot, ``[*batch, K, n_embd]``
+        (``tokens(...)[..., 1, :]``, what the action head reads), the last block computed for the
+        state tokens alone on the fast trunk (a third of its queries, MLP and output projection;
+        keys and values of all tokens). The same forward values; in training the dropout masks
+        are the whole block's, read at the state rows, so the random stream is unchanged; the
+        gradients are the same up to summation order."""
         self._check_inputs(observation, action, return_to_go, drop_span, timestep, mask)
         batch_shape, K = observation.shape[:-2], observation.shape[-2]
         s = self.embed_state(self.normalize_observation(observation))
@@ -233,6 +241,10 @@ class DropSpanDecisionTransformer(DecisionTransformer):
         x = torch.stack((g, s, a), dim=-2).reshape(-1, 3 * K, self.hidden_size)
         x = self.embed_ln(x)
         token_mask = None if mask is None else mask.reshape(-1, K).repeat_interleave(3, dim=-1)
+        if state_only and position is None:
+            if self.fast_trunk:
+                return self._trunk(x, token_mask, rows=slice(1, None, 3)).reshape(*batch_shape, K, self.hidden_size)
+            return self._full_trunk(x, token_mask).reshape(*batch_shape, K, 3, self.hidden_size)[..., 1, :]
         if position is not None:  # only the state token of slot ``position`` (per sequence)
             query = 3 * position.reshape(-1) + 1
             if self.fast_trunk and not self.training:
@@ -247,7 +259,8 @@ class DropSpanDecisionTransformer(DecisionTransformer):
         attention_mask = None if token_mask is None else token_mask.long()
         return self.transformer(inputs_embeds=x, attention_mask=attention_mask)["last_hidden_state"]
 
-    def _trunk(self, x: torch.Tensor, token_mask: torch.Tensor | None, query: torch.Tensor | None = None) -> torch.Tensor:
+    def _trunk(self, x: torch.Tensor, token_mask: torch.Tensor | None, query: torch.Tensor | None = None,
+               rows: slice | None = None) -> torch.Tensor:
         """GPT-2's forward (pre-LN blocks, learned positions) on ``self.transformer``'s parameters.
 
         Functional: the same parameters and the same math as ``GPT2Model.forward`` (tested), in
@@ -266,7 +279,7 @@ class DropSpanDecisionTransformer(DecisionTransformer):
         ``query[b]`` of each sequence only; the last block then computes that token's query,
         attention and MLP alone (keys and values of all tokens are still needed).
         """
-        return gpt2_trunk(self.transformer, x, token_mask, query)
+        return gpt2_trunk(self.transformer, x, token_mask, query, rows)
 
     def forward(
         self,
@@ -278,6 +291,4 @@ class DropSpanDecisionTransformer(DecisionTransformer):
         mask: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """State-token features ``[*batch, K, n_embd]`` (as TorchRL's DT returns)."""
-        return self.tokens(observation, action, return_to_go, drop_span, timestep, mask)[
-            ..., 1, :
-        ]
+        return self.tokens(observation, action, return_to_go, drop_span, timestep, mask, state_only=True)
