@@ -53,6 +53,7 @@ from torchrl_defog.modules import DeFogActor, DeFogInferenceWrapper, OnlineDeFog
 OBS, ACT, K = 11, 3, 20
 CONFIGS = {
     "preset": dict(n_embd=64, n_layer=2, n_head=1, n_inner=256, batch=32),  # the *-small presets
+    "base": dict(n_embd=64, n_layer=2, n_head=1, n_inner=256, batch=64),  # the *-base presets (RESULTS.md)
     "small": dict(n_embd=128, n_layer=3, n_head=1, n_inner=512, batch=64),
     "paper": dict(n_embd=512, n_layer=4, n_head=4, n_inner=2048, batch=256),
 }
