@@ -438,6 +438,12 @@ def cost_table(timing) -> list:
             mean = lambda k: f"{sum(t[k] for t in whole) / len(whole):.0f}{unit}" if whole else "-"  # noqa: E731
             hours = sum(t.get(sk, 0) for t in sel) / 3600
             lines.append(f"| {run} | {cpu} | {len(sel)} | {mean(tk)} | {mean(sk)} | {hours:.2f} |")
+    codes = {}
+    for ts in timing.values():
+        for t in ts:
+            codes[t.get("code", "not recorded")] = codes.get(t.get("code", "not recorded"), 0) + 1
+    lines += ["", "Code versions of the runs: " + ", ".join(f"`{c}` ({n} runs)" for c, n in sorted(codes.items()))
+              + ("" if len(codes) == 1 else " (more than one: their numbers may differ in rounding)")]
     return lines + [""]
 
 

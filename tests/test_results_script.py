@@ -190,6 +190,10 @@ def test_cost_table_counts_cpu_seconds_of_whole_runs(results):
     lines = results.cost_table(timing)
     assert f"| defog | {cpu} | 4 | 450 | 520 | 0.61 |" in lines  # means of the two whole runs, hours of all four
     assert "| dt | not recorded | 1 | 235 (wall s) | 252 (wall s) | 0.07 |" in lines
+    assert lines[-2] == "Code versions of the runs: `not recorded` (5 runs)"
+    timing["dt"].append({"run": "dt", "train_cpu_s": 1.0, "total_cpu_s": 2.0, "cpu": cpu, "code": "abc1234"})
+    assert results.cost_table(timing)[-2] == ("Code versions of the runs: `abc1234` (1 runs), `not recorded` (5 runs)"
+                                              " (more than one: their numbers may differ in rounding)")
 
 
 def test_a_run_dir_of_another_budget_is_refused(results, tmp_path):
