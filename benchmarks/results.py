@@ -214,8 +214,18 @@ def _job(setting: str, seed: int, run: str, out: str, budget: str, episodes: int
     return f"{setting} seed {seed} {run}: done (train {trained_cpu:.0f} CPU s, total {total_cpu:.0f} CPU s)"
 
 
+_CODE = []
+
+
 def _code_version() -> str:
-    """The commit the run's code came from (``+dirty`` with uncommitted changes under src/)."""
+    """The commit the run's code came from (``+dirty`` with uncommitted changes under src/), read
+    once per process: the code a process runs is the code it loaded, whatever is committed later."""
+    if not _CODE:
+        _CODE.append(_read_code_version())
+    return _CODE[0]
+
+
+def _read_code_version() -> str:
     import subprocess
 
     root = Path(__file__).resolve().parents[1]
@@ -573,6 +583,7 @@ def main(argv=None) -> int:
         except ValueError as err:
             p.error(str(err))
     rates = [float(r) for r in args.rates.split(",")]
+    _code_version()  # now, before any run: what this process loaded
     out = Path(args.out)
     report_only = args.report_only or args.roots is not None
     roots = [Path(r) for r in args.roots] if args.roots else [out]
