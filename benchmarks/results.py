@@ -172,6 +172,9 @@ def _job(setting: str, seed: int, run: str, out: str, budget: str, episodes: int
 
     t0, c0 = time.perf_counter(), time.process_time()
     out = Path(out)
+    cfg = run_config(setting, seed, run, out, budget, td3bc_steps, overrides)
+    rd = run_dir(out, setting, seed, run)
+    _check_same_run(rd, cfg)  # also for a finished run: its sweeps are not this grid's
     todo = [(a, f) for a, f in AGENTS_OF[run]
             if (agents is None or a in agents) and not _swept(out, setting, seed, run, a)]
     if not todo:
@@ -179,15 +182,12 @@ def _job(setting: str, seed: int, run: str, out: str, budget: str, episodes: int
     _ensure_dataset(out, setting, dataset_size)
     dataset_cpu = time.process_time() - c0
     t0, c0 = time.perf_counter(), time.process_time()  # a run's cost leaves the dataset out
-    cfg = run_config(setting, seed, run, out, budget, td3bc_steps, overrides)
     if cfg.init_from:  # the finetune variants start from the defog run's main stage
         deadline = time.monotonic() + wait_s
         while not Path(cfg.init_from).exists():
             if time.monotonic() > deadline:
                 return f"{setting} seed {seed} {run}: SKIPPED: {cfg.init_from} not there after {wait_s:.0f} s"
             time.sleep(10)
-    rd = run_dir(out, setting, seed, run)
-    _check_same_run(rd, cfg)
     trained = trained_cpu = 0.0
     resumed = (rd / "checkpoint.pt").exists() or (rd / "config.json").exists()
     if not (rd / "final.pt").exists():

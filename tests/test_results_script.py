@@ -246,3 +246,14 @@ def test_the_committed_results_tree_rebuilds_its_report(results, tmp_path):
         assert f"| {t['run']} | {t['cpu']} |" in report
         for sweep in (timing.parent / "sweeps").glob("*.json"):
             assert f"| {sweep.stem.replace('_', '/')} |" in report  # each agent has a row
+
+
+def test_a_finished_run_of_another_budget_is_refused_too(results, tmp_path):
+    """A finished TD3+BC run of 3000 updates is not 'already done' for a 30000-update grid."""
+    rd = results.run_dir(tmp_path, "hopper-medium", 0, "td3bc")
+    _run(rd.parent, "td3bc", 0, {"TD3+BC": {0.0: [1, 2]}})
+    (rd / "config.json").write_text(json.dumps({"env": "hopper", "level": "medium", "seed": 0, "steps": 3000}))
+    args = ("hopper-medium", 0, "td3bc", str(tmp_path), "base", 2, [0.0], 15)
+    with pytest.raises(ValueError, match="trained with steps=3000, this grid asks for steps=30000"):
+        results._job(*args, 30000, 1.0)
+    assert results._job(*args, 3000, 1.0) == "hopper-medium seed 0 td3bc: already done"
