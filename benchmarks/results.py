@@ -218,7 +218,8 @@ _CODE = []
 
 
 def _code_version() -> str:
-    """The commit the run's code came from (``+dirty`` with uncommitted changes under src/), read
+    """The package's code a run came from: ``src@<git tree hash of src/>`` (the same for every
+    commit that leaves the package alone; ``+dirty`` with uncommitted changes under src/), read
     once per process: the code a process runs is the code it loaded, whatever is committed later."""
     if not _CODE:
         _CODE.append(_read_code_version())
@@ -230,8 +231,8 @@ def _read_code_version() -> str:
 
     root = Path(__file__).resolve().parents[1]
     try:
-        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True,
-                             check=True).stdout.strip()
+        rev = "src@" + subprocess.run(["git", "rev-parse", "--short", "HEAD:src"], cwd=root, capture_output=True,
+                                      text=True, check=True).stdout.strip()
         dirty = subprocess.run(["git", "status", "--porcelain", "--", "src"], cwd=root, capture_output=True,
                                text=True, check=True).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
