@@ -44,6 +44,7 @@ two-thread worker at these model sizes).
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import os
@@ -214,19 +215,11 @@ def _job(setting: str, seed: int, run: str, out: str, budget: str, episodes: int
     return f"{setting} seed {seed} {run}: done (train {trained_cpu:.0f} CPU s, total {total_cpu:.0f} CPU s)"
 
 
-_CODE = []
-
-
+@functools.lru_cache(maxsize=None)
 def _code_version() -> str:
     """The package's code a run came from: ``src@<git tree hash of src/>`` (the same for every
     commit that leaves the package alone; ``+dirty`` with uncommitted changes under src/), read
     once per process: the code a process runs is the code it loaded, whatever is committed later."""
-    if not _CODE:
-        _CODE.append(_read_code_version())
-    return _CODE[0]
-
-
-def _read_code_version() -> str:
     import subprocess
 
     root = Path(__file__).resolve().parents[1]

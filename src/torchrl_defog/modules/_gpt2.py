@@ -74,11 +74,11 @@ def gpt2_block(
     y = y.transpose(1, 2).reshape(x_q.shape)
     x_q = x_q + module_dropout(_linear(y, attn.c_proj, dtype), attn.resid_dropout, rows)
     mlp = blk.mlp
-    hx = _norm(x_q, blk.ln_2, dtype)
+    hm = _norm(x_q, blk.ln_2, dtype)
     if type(mlp.act) is nn.ReLU:  # TorchRL's DT config: in place on the product
-        m = _linear(hx, mlp.c_fc, dtype, relu=True)
+        m = _linear(hm, mlp.c_fc, dtype, relu=True)
     else:
-        m = mlp.act(_linear(hx, mlp.c_fc, dtype))
+        m = mlp.act(_linear(hm, mlp.c_fc, dtype))
     return x_q + module_dropout(_linear(m, mlp.c_proj, dtype), mlp.dropout, rows)
 
 
