@@ -30,7 +30,10 @@ the bundled behaviour policy, train the run with the ``<env>-<level>-<budget>`` 
 Everything finished is skipped on a re-run (a training run resumes from its checkpoint, a sweep
 file that exists is kept), and any subset can be given, so the table can be built over several
 sittings and in two processes at once (give them disjoint subsets, or the same one: a run being
-trained by the other process is locked and skipped). Sweeps of the older layout
+trained by the other process is locked and skipped). Checkpoints stay out of git, so on a fresh
+clone a finetune variant (``ft_*``) whose defog run is finished trains that run again for its
+``main.pt`` (its sweeps are kept; the cost is ``main_remade_cpu_s`` in the variant's
+timing.json). Sweeps of the older layout
 (``<out>/sweeps/<setting>/seed<seed>/*.json``) are read too.
 
     python benchmarks/results.py --workers 2                       # the whole table (~3 h here)
@@ -182,6 +185,9 @@ def _job(setting: str, seed: int, run: str, out: str, budget: str, episodes: int
         return f"{setting} seed {seed} {run}: already done"
     _ensure_dataset(out, setting, dataset_size)
     dataset_cpu = time.process_time() - c0
+    remade = {}
+    if cfg.init_from and not Path(cfg.init_from).exists():
+        remade = _remake_main(setting, seed, out, budget, td3bc_steps, overrides)
     t0, c0 = time.perf_counter(), time.process_time()  # a run's cost leaves the dataset out
     if cfg.init_from:  # the finetune variants start from the defog run's main stage
         deadline = time.monotonic() + wait_s
@@ -207,12 +213,39 @@ def _job(setting: str, seed: int, run: str, out: str, budget: str, episodes: int
     timing = {"run": run, "train_s": round(trained, 1), "total_s": round(total, 1),
               "train_cpu_s": round(trained_cpu, 1), "total_cpu_s": round(total_cpu, 1),
               "steps": cfg.steps, "cpu": _cpu_label(), "code": _code_version(), "resumed": bool(trained and resumed),
-              "dataset_cpu_s": round(dataset_cpu, 1)}
+              "dataset_cpu_s": round(dataset_cpu, 1), **remade}
     old = json.loads((rd / "timing.json").read_text()) if (rd / "timing.json").is_file() else {}
     if old.get("train_s", 0) > 0 and not trained:  # a re-sweep keeps the training run's cost
         timing.update({k: old[k] for k in ("train_s", "train_cpu_s", "cpu", "resumed") if k in old})
     (rd / "timing.json").write_text(json.dumps(timing))
     return f"{setting} seed {seed} {run}: done (train {trained_cpu:.0f} CPU s, total {total_cpu:.0f} CPU s)"
+
+
+def _remake_main(setting: str, seed: int, out: Path, budget: str, td3bc_steps: int, overrides=None) -> dict:
+    """Train the defog run of ``setting``/``seed`` again when it is finished but its ``main.pt``
+    is not there (checkpoints stay out of git, so a fresh clone has the run's sweeps and no
+    checkpoint): the finetune variants need it, and nobody else would make it. Same config, same
+    seed: on the CPU kind and code of the first run, the same weights. Its sweeps are kept; the
+    cost is returned apart (``main_remade_*`` in the finetune run's timing.json), so the
+    finetune run's own cost stays its own. An unfinished defog run is left to its own job."""
+    from torchrl_defog.errors import LockedError
+    from torchrl_defog.trainers.recipe import train_run
+
+    rd = run_dir(out, setting, seed, "defog")
+    if not all(_swept(out, setting, seed, "defog", a) for a, _ in AGENTS_OF["defog"]):
+        return {}
+    cfg = run_config(setting, seed, "defog", out, budget, td3bc_steps, overrides)
+    _check_same_run(rd, cfg)
+    print(f"note: {rd / 'main.pt'} is not there (checkpoints are not in git): training that run again "
+          f"for its main stage; its sweeps are kept", flush=True)
+    c0 = time.process_time()
+    resumed = (rd / "checkpoint.pt").exists()
+    try:
+        train_run(cfg, rd, resume=resumed or (rd / "config.json").exists(), progress=False)
+    except LockedError:  # another process is remaking it: the caller waits for main.pt
+        return {}
+    return {"main_remade_cpu_s": round(time.process_time() - c0, 1), "main_remade_on": _cpu_label(),
+            "main_remade_code": _code_version()}
 
 
 @functools.lru_cache(maxsize=None)

@@ -257,3 +257,47 @@ def test_a_finished_run_of_another_budget_is_refused_too(results, tmp_path):
     with pytest.raises(ValueError, match="trained with steps=3000, this grid asks for steps=30000"):
         results._job(*args, 30000, 1.0)
     assert results._job(*args, 3000, 1.0) == "hopper-medium seed 0 td3bc: already done"
+
+
+def test_a_finetune_variant_on_a_fresh_clone_remakes_its_main_stage(results, tmp_path, capsys):
+    """On a fresh clone a finished defog run has its config, timing and sweeps but no checkpoint
+    (they stay out of git): a finetune variant then trains that run again for its main.pt, the
+    same weights as the first time (same config, seed, CPU and code), instead of waiting for a
+    file nobody makes. The defog run's sweeps are kept and the remake's cost is kept apart."""
+    import torch
+
+    out = tmp_path / "res"
+    args = ["--envs", "hopper", "--levels", "medium", "--seeds", "0", "--out", str(out)] + TINY
+    assert results.main(args + ["--runs", "defog"]) == 0
+    rd = results.run_dir(out, "hopper-medium", 0, "defog")
+    first = torch.load(rd / "main.pt", weights_only=True)["policy_state"]
+    kept = set(results.finished_files(out))
+    for path in sorted(rd.rglob("*"), reverse=True):  # what a clone of the committed tree holds
+        if path.is_file() and path not in kept:
+            path.unlink()
+        elif path.is_dir() and not any(path.iterdir()):
+            path.rmdir()
+    assert not (rd / "main.pt").exists() and (rd / "sweeps" / "DeFog.json").exists()
+    sweep_before = (rd / "sweeps" / "DeFog.json").read_bytes()
+    capsys.readouterr()
+
+    assert results.main(args + ["--runs", "ft_action_head", "--wait", "1"]) == 0
+    log = capsys.readouterr().out
+    assert "main.pt is not there" in log and "SKIPPED" not in log, log
+    again = torch.load(rd / "main.pt", weights_only=True)["policy_state"]
+    assert again.keys() == first.keys()
+    assert all(torch.equal(again[k], first[k]) for k in first)
+    assert (rd / "sweeps" / "DeFog.json").read_bytes() == sweep_before
+    ft = results.run_dir(out, "hopper-medium", 0, "ft_action_head")
+    assert (ft / "sweeps" / "DeFog f_action-head.json").exists()
+    timing = json.loads((ft / "timing.json").read_text())
+    assert timing["main_remade_cpu_s"] > 0 and timing["main_remade_on"] == timing["cpu"]
+
+
+def test_an_unfinished_defog_run_is_not_remade_by_a_finetune_variant(results, tmp_path):
+    """Without the defog run's sweeps the finetune variant waits for that run's own job."""
+    out = tmp_path / "res"
+    args = ("hopper-medium", 0, "ft_action_head", str(out), "base", 2, [0.0], 15)
+    line = results._job(*args, 30000, 0.01, None, "tiny")
+    assert "SKIPPED" in line and "main.pt not there" in line
+    assert not results.run_dir(out, "hopper-medium", 0, "defog").exists()
