@@ -515,7 +515,7 @@ def write_report(out: Path, budget: str, command: str, roots=None) -> Path:
         "1: DeFog at drop 0 within 10% of DT at 0 (or above). 2: DeFog keeps >= 70% of its drop-0 score",
         "at 0.8 while DT keeps <= 40%. 3: finetuning does not hurt on average and helps at >= 0.7.",
         "",
-        f"Each claim for the paper's constant train rate (DeFog) and for the 0-to-rate schedule",
+        "Each claim for the paper's constant train rate (DeFog) and for the 0-to-rate schedule",
         f"({SCHEDULE}), side by side.",
         "",
         "| setting | claim 1 | claim 2 | claim 3 | schedule: claim 1 | schedule: claim 2 | schedule: claim 3 |",
