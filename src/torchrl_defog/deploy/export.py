@@ -38,7 +38,7 @@ import tempfile
 import warnings
 import zipfile
 from pathlib import Path
-from typing import Optional, Union
+from typing import Union
 
 import torch
 

@@ -44,7 +44,7 @@ def push_context(
         ``torch.export``); the inputs are not modified.
     """
     some = next(iter(buffers.values()))
-    n, K = some.shape[0], some.shape[1]
+    K = some.shape[1]
     device = some.device
     fill = torch.where(start, torch.zeros_like(fill), fill)
     full = fill >= K
