@@ -562,6 +562,34 @@ def jobs_for(args):
     return sorted(jobs, key=lambda j: j[2].startswith("ft_"))
 
 
+def _job_done(out: Path, setting: str, seed: int, run: str, agents=None) -> bool:
+    """Whether every sweep the job would write is there (the job would say "already done")."""
+    return all(_swept(out, setting, seed, run, a) for a, _ in AGENTS_OF[run] if agents is None or a in agents)
+
+
+class _Progress:
+    """The grid's progress: jobs run of those to run, and the time left at the pace so far (wall
+    time, so it counts the workers; jobs that were already done count for nothing)."""
+
+    def __init__(self, todo: int, total: int, t0: float):
+        self.todo, self.total, self.t0, self.ran = todo, total, t0, 0
+
+    def start_line(self) -> str:
+        return f"{self.total} jobs: {self.total - self.todo} already done, {self.todo} to run"
+
+    def after(self, line: str) -> str:
+        if line.endswith("already done") or not self.todo:
+            return ""
+        self.ran += 1
+        left = max(self.todo - self.ran, 0)
+        eta = (time.perf_counter() - self.t0) / self.ran * left
+        return f", {self.ran}/{self.todo} run" + (f", ~{_duration(eta)} left" if left else "")
+
+
+def _duration(seconds: float) -> str:
+    return f"{seconds / 3600:.1f} h" if seconds >= 5400 else f"{seconds / 60:.0f} min"
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--envs", nargs="+", default=list(ENVS), choices=ENVS)
@@ -620,6 +648,9 @@ def main(argv=None) -> int:
         jobs = jobs_for(args)
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         t0 = time.perf_counter()
+        progress = _Progress(sum(not _job_done(out, *j, args.agents) for j in jobs), len(jobs), t0)
+        print(progress.start_line(), flush=True)
+
         def job_args(s, seed, run):
             return (s, seed, run, str(out), args.budget, args.episodes, rates, args.max_steps, args.td3bc_steps,
                     args.wait, overrides, args.dataset_size, args.agents)
@@ -627,7 +658,8 @@ def main(argv=None) -> int:
         def report(line_or_err, s, seed, run):
             if isinstance(line_or_err, Exception):  # report and go on with the other jobs
                 line_or_err = f"{s} seed {seed} {run}: FAILED: {type(line_or_err).__name__}: {line_or_err}"
-            print(f"[{(time.perf_counter() - t0) / 60:5.1f} min] {line_or_err}", flush=True)
+            print(f"[{(time.perf_counter() - t0) / 60:5.1f} min{progress.after(line_or_err)}] {line_or_err}",
+                  flush=True)
 
         if args.workers <= 1:  # in this process, one job after the other
             import torch
