@@ -430,6 +430,28 @@ def _table(agg, setting, agents):
     return lines
 
 
+def _means_table(agg, settings, agents):
+    """One row per setting, one column per agent: the mean over test rates (as each setting's
+    table has it), with the number of seeds where it is not the most any cell has."""
+    def mean_of(setting, agent):
+        ar = [r for r in agg if r["env"] == setting and r["agent"] == agent]
+        if not ar:
+            return None
+        return sum(r["normalized_mean"] for r in ar) / len(ar), max(r["seeds"] for r in ar)
+
+    cells = {(s, a): mean_of(s, a) for s in settings for a in agents}
+    agents = [a for a in agents if any(cells[s, a] for s in settings)]
+    full = max((c[1] for c in cells.values() if c), default=0)
+    lines = ["| setting | " + " | ".join(agents) + " |", "|---|" + "---|" * len(agents)]
+    for s in settings:
+        row = []
+        for a in agents:
+            c = cells[s, a]
+            row.append("-" if c is None else f"{c[0]:.1f}" + ("" if c[1] == full else f" ({c[1]} seed{'s' * (c[1] > 1)})"))
+        lines.append(f"| {s} | " + " | ".join(row) + " |")
+    return lines, full
+
+
 def _sem(r) -> str:
     v = r.get("normalized_sem")
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.1f}"
@@ -529,6 +551,10 @@ def write_report(out: Path, budget: str, command: str, roots=None) -> Path:
     if any(r["agent"] == SCHEDULE for r in agg):
         verdict, _ = schedule_verdict(agg, settings + [s for s in present if s not in settings])
         lines += ["## The 0-to-rate schedule against the constant rate (mean over test rates)", ""] + verdict + [""]
+    means, full = _means_table(agg, present, list(TABLE_AGENTS))
+    lines += ["## Mean over the test rates, every setting", "",
+              f"Each agent's mean over the test rates (the **mean** column of the tables below); "
+              f"a cell with fewer than {full} seeds says how many.", ""] + means + [""]
     for s in present:
         lines += [f"## {s}", ""] + _table(agg, s, list(TABLE_AGENTS)) + [""]
     extra = sorted({r["agent"] for r in agg} - set(MAIN_AGENTS) - set(VARIANTS.values()))

@@ -313,3 +313,16 @@ def test_progress_counts_the_jobs_to_run_and_the_time_left(results, monkeypatch)
     assert progress.after("x: FAILED: ValueError: y") == ", 2/3 run, ~1 min left"  # 120 s for 2: 60 s per job
     assert progress.after("z: done") == ", 3/3 run"
     assert results._duration(7200) == "2.0 h" and results._duration(600) == "10 min"
+
+
+def test_means_table_exact_small_case(results):
+    agg = [{"env": "hopper-medium", "agent": "DeFog", "drop_rate": d, "normalized_mean": m, "seeds": 3}
+           for d, m in ((0.0, 60.0), (0.5, 40.0))]
+    agg += [{"env": "hopper-medium", "agent": "DT", "drop_rate": 0.0, "normalized_mean": 50.0, "seeds": 2},
+            {"env": "hopper-medium", "agent": "DT", "drop_rate": 0.5, "normalized_mean": 10.0, "seeds": 2},
+            {"env": "walker2d-medium", "agent": "DT", "drop_rate": 0.0, "normalized_mean": 7.0, "seeds": 1}]
+    lines, full = results._means_table(agg, ["hopper-medium", "walker2d-medium"], ["DeFog", "TD3+BC", "DT"])
+    assert full == 3
+    assert lines == ["| setting | DeFog | DT |", "|---|---|---|",  # no TD3+BC anywhere: no column
+                     "| hopper-medium | 50.0 | 30.0 (2 seeds) |",
+                     "| walker2d-medium | - | 7.0 (1 seed) |"]
