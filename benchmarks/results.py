@@ -232,16 +232,15 @@ def _remake_main(setting: str, seed: int, out: Path, budget: str, td3bc_steps: i
     from torchrl_defog.trainers.recipe import train_run
 
     rd = run_dir(out, setting, seed, "defog")
-    if not all(_swept(out, setting, seed, "defog", a) for a, _ in AGENTS_OF["defog"]):
+    if not _job_done(out, setting, seed, "defog"):
         return {}
     cfg = run_config(setting, seed, "defog", out, budget, td3bc_steps, overrides)
     _check_same_run(rd, cfg)
     print(f"note: {rd / 'main.pt'} is not there (checkpoints are not in git): training that run again "
-          f"for its main stage; its sweeps are kept", flush=True)
+          f"for it; its sweeps are kept", flush=True)
     c0 = time.process_time()
-    resumed = (rd / "checkpoint.pt").exists()
-    try:
-        train_run(cfg, rd, resume=resumed or (rd / "config.json").exists(), progress=False)
+    try:  # resume: from its checkpoint if one is there, else from step 0 in the same directory
+        train_run(cfg, rd, resume=(rd / "checkpoint.pt").exists() or (rd / "config.json").exists(), progress=False)
     except LockedError:  # another process is remaking it: the caller waits for main.pt
         return {}
     return {"main_remade_cpu_s": round(time.process_time() - c0, 1), "main_remade_on": _cpu_label(),
@@ -382,6 +381,11 @@ def _mean_over_rates(agg, setting, agent):
     return sum(vals) / len(vals) if vals else None
 
 
+def _seeds(agg, setting, agent) -> int:
+    """The most seeds any test rate of ``agent`` on ``setting`` has (0 when it has none)."""
+    return max((r["seeds"] for r in agg if r["env"] == setting and r["agent"] == agent), default=0)
+
+
 def schedule_verdict(agg, settings, min_seeds=3):
     """Issue #25's rule for the 0-to-rate schedule: does it beat the constant rate on the mean
     over test rates on at least 6 of 9 settings without losing claim 1 where the constant rate
@@ -399,7 +403,7 @@ def schedule_verdict(agg, settings, min_seeds=3):
         wins += b > a
         if c_const and c_sched is False:
             lost.append(s)
-        seeds = lambda ag: max((r["seeds"] for r in agg if r["env"] == s and r["agent"] == ag), default=0)  # noqa: E731
+        seeds = lambda ag: _seeds(agg, s, ag)  # noqa: E731
         cell = lambda ok: "PASS" if ok else "FAIL" if ok is not None else "n/a"  # noqa: E731
         thin += min(seeds("DeFog"), seeds(SCHEDULE)) < min_seeds
         lines.append(f"| {s} | {a:.1f} | {b:.1f} | {'yes' if b > a else 'no'} | {cell(c_const)} | {cell(c_sched)} | "
@@ -434,10 +438,8 @@ def _means_table(agg, settings, agents):
     """One row per setting, one column per agent: the mean over test rates (as each setting's
     table has it), with the number of seeds where it is not the most any cell has."""
     def mean_of(setting, agent):
-        ar = [r for r in agg if r["env"] == setting and r["agent"] == agent]
-        if not ar:
-            return None
-        return sum(r["normalized_mean"] for r in ar) / len(ar), max(r["seeds"] for r in ar)
+        mean = _mean_over_rates(agg, setting, agent)
+        return None if mean is None else (mean, _seeds(agg, setting, agent))
 
     cells = {(s, a): mean_of(s, a) for s in settings for a in agents}
     agents = [a for a in agents if any(cells[s, a] for s in settings)]
@@ -603,8 +605,9 @@ class _Progress:
     def start_line(self) -> str:
         return f"{self.total} jobs: {self.total - self.todo} already done, {self.todo} to run"
 
-    def after(self, line: str) -> str:
-        if line.endswith("already done") or not self.todo:
+    def after(self, was_done: bool) -> str:
+        """The counter after a job; ``was_done``: it was already done when the grid started."""
+        if was_done or not self.todo:
             return ""
         self.ran += 1
         left = max(self.todo - self.ran, 0)
@@ -674,7 +677,8 @@ def main(argv=None) -> int:
         jobs = jobs_for(args)
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         t0 = time.perf_counter()
-        progress = _Progress(sum(not _job_done(out, *j, args.agents) for j in jobs), len(jobs), t0)
+        done_at_start = {j for j in jobs if _job_done(out, *j, args.agents)}
+        progress = _Progress(len(jobs) - len(done_at_start), len(jobs), t0)
         print(progress.start_line(), flush=True)
 
         def job_args(s, seed, run):
@@ -684,7 +688,8 @@ def main(argv=None) -> int:
         def report(line_or_err, s, seed, run):
             if isinstance(line_or_err, Exception):  # report and go on with the other jobs
                 line_or_err = f"{s} seed {seed} {run}: FAILED: {type(line_or_err).__name__}: {line_or_err}"
-            print(f"[{(time.perf_counter() - t0) / 60:5.1f} min{progress.after(line_or_err)}] {line_or_err}",
+            print(f"[{(time.perf_counter() - t0) / 60:5.1f} min{progress.after((s, seed, run) in done_at_start)}] "
+                  f"{line_or_err}",
                   flush=True)
 
         if args.workers <= 1:  # in this process, one job after the other

@@ -308,10 +308,10 @@ def test_progress_counts_the_jobs_to_run_and_the_time_left(results, monkeypatch)
     monkeypatch.setattr(results.time, "perf_counter", lambda: next(clock))
     progress = results._Progress(todo=3, total=5, t0=40.0)
     assert progress.start_line() == "5 jobs: 2 already done, 3 to run"
-    assert progress.after("hopper-medium seed 0 defog: already done") == ""  # costs no clock reading
-    assert progress.after("hopper-medium seed 0 dt: done (train 1 CPU s, total 2 CPU s)") == ", 1/3 run, ~2 min left"
-    assert progress.after("x: FAILED: ValueError: y") == ", 2/3 run, ~1 min left"  # 120 s for 2: 60 s per job
-    assert progress.after("z: done") == ", 3/3 run"
+    assert progress.after(True) == ""  # done before the grid started: costs no clock reading
+    assert progress.after(False) == ", 1/3 run, ~2 min left"
+    assert progress.after(False) == ", 2/3 run, ~1 min left"  # 120 s for 2: 60 s per job
+    assert progress.after(False) == ", 3/3 run"
     assert results._duration(7200) == "2.0 h" and results._duration(600) == "10 min"
 
 
