@@ -394,6 +394,7 @@ def schedule_verdict(agg, settings, min_seeds=3):
     lines = ["| setting | DeFog (constant) mean | schedule mean | schedule better | claim 1 constant | claim 1 schedule | seeds (constant / schedule) |",
              "|---|---|---|---|---|---|---|"]
     wins, lost, complete, thin = 0, [], 0, 0
+    cell = lambda ok: "PASS" if ok else "FAIL" if ok is not None else "n/a"  # noqa: E731
     for s in settings:
         a, b = _mean_over_rates(agg, s, "DeFog"), _mean_over_rates(agg, s, SCHEDULE)
         if a is None or b is None:
@@ -403,11 +404,10 @@ def schedule_verdict(agg, settings, min_seeds=3):
         wins += b > a
         if c_const and c_sched is False:
             lost.append(s)
-        seeds = lambda ag: _seeds(agg, s, ag)  # noqa: E731
-        cell = lambda ok: "PASS" if ok else "FAIL" if ok is not None else "n/a"  # noqa: E731
-        thin += min(seeds("DeFog"), seeds(SCHEDULE)) < min_seeds
+        n_const, n_sched = _seeds(agg, s, "DeFog"), _seeds(agg, s, SCHEDULE)
+        thin += min(n_const, n_sched) < min_seeds
         lines.append(f"| {s} | {a:.1f} | {b:.1f} | {'yes' if b > a else 'no'} | {cell(c_const)} | {cell(c_sched)} | "
-                     f"{seeds('DeFog')} / {seeds(SCHEDULE)} |")
+                     f"{n_const} / {n_sched} |")
     decision = None if complete < len(settings) or thin else (wins >= 6 and not lost)
     verdict = (f"The schedule beats the constant rate on {wins} of {complete} settings with both agents"
                + (f" and loses claim 1 on {', '.join(lost)}" if lost else ", losing claim 1 nowhere")
