@@ -60,6 +60,20 @@ ENVS = ("hopper", "walker2d", "halfcheetah")
 LEVELS = ("expert", "medium", "medium-replay")
 MAIN_RUNS = ("defog", "dt", "td3bc", "td3bc_masked")
 ABLATION_RUNS = ("markov", "ft_drop_span", "ft_action_head", "schedule")
+# The random-rate recipe's candidates (a train-time rate per trajectory, RandomRateDrop): run ->
+# (agent name, the RunConfig fields it sets). Chosen on DEV_SETTINGS, then confirmed on all nine.
+CANDIDATES = {
+    "rr_main": ("DeFog U(0,1), finetune constant", {"drop_rate_range": (0.0, 1.0)}),
+    "rr_both": ("DeFog U(0,1) both stages", {"drop_rate_range": (0.0, 1.0), "finetune_drop_rate_range": (0.0, 1.0)}),
+    "rr_hi": ("DeFog U(0,1), finetune U(0.5,1)",
+              {"drop_rate_range": (0.0, 1.0), "finetune_drop_rate_range": (0.5, 1.0)}),
+    "rr_window": ("DeFog U(0,1) per 20-step window", {"drop_rate_range": (0.0, 1.0),
+                                                      "finetune_drop_rate_range": (0.0, 1.0), "drop_rate_window": 20}),
+}
+CANDIDATE_RUNS = tuple(CANDIDATES)
+DEV_SETTINGS = ("walker2d-expert", "hopper-medium", "halfcheetah-expert")
+"""The three settings the random-rate recipe is chosen on (named before any candidate ran); the
+other six test the choice."""
 # run -> [(agent name, checkpoint file)]
 AGENTS_OF = {
     "defog": [("DeFog", "final.pt"), ("DeFog (main)", "main.pt")],
@@ -70,6 +84,7 @@ AGENTS_OF = {
     "ft_drop_span": [("DeFog f/drop-span", "final.pt")],
     "ft_action_head": [("DeFog f/action-head", "final.pt")],
     "schedule": [("DeFog 0-to-rate schedule", "final.pt"), ("DeFog 0-to-rate schedule (main)", "main.pt")],
+    **{run: [(name, "final.pt"), (f"{name} (main)", "main.pt")] for run, (name, _) in CANDIDATES.items()},
 }
 SCHEDULE = "DeFog 0-to-rate schedule"
 MAIN_AGENTS = ("DeFog", "DeFog (main)", SCHEDULE, "DT", "TD3+BC", "TD3+BC (masked)")
@@ -105,7 +120,9 @@ def run_config(setting: str, seed: int, run: str, out: Path, budget: str, td3bc_
         return cfg.replace(steps=0, init_from=str(main), finetune_train=(run[3:],))
     if run == "schedule":
         return cfg.replace(drop_rate_start=0.0)
-    raise ValueError(f"unknown run {run!r}; known: {MAIN_RUNS + ABLATION_RUNS}")
+    if run in CANDIDATES:
+        return cfg.replace(**CANDIDATES[run][1])
+    raise ValueError(f"unknown run {run!r}; known: {MAIN_RUNS + ABLATION_RUNS + CANDIDATE_RUNS}")
 
 
 _NOTED = set()
@@ -208,6 +225,7 @@ def _job(setting: str, seed: int, run: str, out: str, budget: str, episodes: int
         sweep = evaluate_drop_rates(agent.inference, cfg.env, drop_rates=rates, episodes=episodes,
                                     seed=1000 + seed, target_return=cfg.target_return,
                                     max_steps=max_steps, agent=agent_name, progress=False)
+        sweep.train_process = agent.train_process
         sweep.to_json(sweep_path(out, setting, seed, run, agent_name))  # atomic
     total, total_cpu = time.perf_counter() - t0, time.process_time() - c0
     timing = {"run": run, "train_s": round(trained, 1), "total_s": round(total, 1),
@@ -624,7 +642,7 @@ def main(argv=None) -> int:
     p.add_argument("--envs", nargs="+", default=list(ENVS), choices=ENVS)
     p.add_argument("--levels", nargs="+", default=list(LEVELS), choices=LEVELS)
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    p.add_argument("--runs", nargs="+", default=list(MAIN_RUNS), choices=MAIN_RUNS + ABLATION_RUNS)
+    p.add_argument("--runs", nargs="+", default=list(MAIN_RUNS), choices=MAIN_RUNS + ABLATION_RUNS + CANDIDATE_RUNS)
     all_agents = [a for r in AGENTS_OF.values() for a, _ in r]
     p.add_argument("--agents", nargs="+", default=None, choices=all_agents, metavar="AGENT",
                    help=f"only these agents (instead of --runs): {', '.join(repr(a) for a in all_agents)}")

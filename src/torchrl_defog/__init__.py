@@ -13,6 +13,7 @@ __version__ = "0.1.0"
 _EXPORTS = {
     "BernoulliDrop": ".drop",
     "MarkovDrop": ".drop",
+    "RandomRateDrop": ".drop",
     "DropProcess": ".drop",
     "LinearDropRate": ".drop",
     "FrameDropTransform": ".envs",

@@ -32,6 +32,16 @@ class Agent:
     step: int
     path: Optional[Path] = None
 
+    @property
+    def train_process(self) -> dict:
+        """How this policy was trained to frame dropping, as plain data: the drop process of each
+        offline stage it went through (``{"main": ..., "finetune": ...}``, ``None`` where a stage
+        dropped nothing; a main-stage snapshot has no ``"finetune"``). Sweeps record it."""
+        out = METHOD_REGISTRY.get(self.cfg.method).train_drop_processes(self.cfg)
+        if self.step <= int(self.cfg.steps):  # e.g. main.pt: the later stages had not run
+            out.pop("finetune", None)
+        return out
+
 
 def _inference_policy(cfg: RunConfig, policy):
     return METHOD_REGISTRY.get(cfg.method).inference_policy(cfg, policy)

@@ -25,6 +25,7 @@ CHANGED = {
     "max_drop_span": 8, "timestep_embedding": True, "max_timestep": 512, "rtg_scale": 10.0, "batch_size": 4,
     "lr": 3e-3, "weight_decay": 0.0, "warmup_steps": 2, "grad_clip": 1.0,
     "drop_rate": 0.3, "drop_rate_start": 0.0, "markov_drop": (0.2, 0.9), "max_delay": 2,
+    "drop_rate_range": (0.0, 1.0), "drop_rate_window": 20, "finetune_drop_rate_range": (0.2, 0.9),
     "finetune_steps": 3, "finetune_drop_rate": 0.5, "finetune_train": ("drop_span",),
     "online_steps": 3, "online_updates_per_rollout": 7, "online_rollouts": 2, "online_buffer_size": 9,
     "online_target_return": 999.0, "online_target_scale": 3.0, "online_drop_rate": 0.1, "online_lr": 5e-4,
@@ -154,6 +155,7 @@ def test_td3bc_honours_init_from(tiny_dataset_root, tmp_path):
     (dict(markov_drop=(0.2, 0.9)), lambda s: type(s.process).__name__ == "MarkovDrop"),
     (dict(drop_rate_start=0.0, drop_rate=0.8), lambda s: type(s._schedule).__name__ == "LinearDropRate"),
     (dict(max_delay=2), lambda s: s.max_delay == 2),
+    (dict(drop_rate_range=(0.1, 0.6)), lambda s: type(s.process).__name__ == "RandomRateDrop" and s.process.high == 0.6),
     (dict(drop_rate=0.3), lambda s: math.isclose(float(s.process.drop_rate), 0.3)),
 ])
 def test_td3bc_masked_honours_the_drop_schedule(tiny_dataset_root, tmp_path, trainers, setting, check):

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import warnings
 from dataclasses import dataclass, fields
 from typing import Any, Dict, Optional, Tuple
 
@@ -105,6 +106,14 @@ class RunConfig:
     paper's Appendix C.2 (:class:`~torchrl_defog.MarkovDrop`: a frame after a delivered one is
     dropped with ``p1``, after a dropped one with ``p2``) instead of Bernoulli at ``drop_rate``
     (CLI: ``--set markov_drop=0.2,0.9``)."""
+    drop_rate_range: Optional[Tuple[float, float]] = None
+    """If set, ``(low, high)``: the main-stage train-time rate is drawn per trajectory from
+    ``U[low, high]``, anew with every mask (:class:`~torchrl_defog.RandomRateDrop`), instead of
+    the constant ``drop_rate``: one model for every rate of the range (CLI:
+    ``--set drop_rate_range=0,1``)."""
+    drop_rate_window: Optional[int] = None
+    """With ``drop_rate_range`` (and ``finetune_drop_rate_range``): draw the rate per window of
+    this many steps of a trajectory instead of once per trajectory."""
     max_delay: int = 0
     """Train-time frame delays: with each mask draw every kept frame also arrives up to this many
     steps late (uniform), the model sees the newest arrived frame with its age as the span
@@ -114,6 +123,11 @@ class RunConfig:
     finetune_steps: int = 600
     """Freeze-trunk gradient steps (0 disables the stage). Paper: one fifth of the main stage."""
     finetune_drop_rate: float = 0.8
+    """Freeze-trunk train-time drop rate (constant)."""
+    finetune_drop_rate_range: Optional[Tuple[float, float]] = None
+    """If set, ``(low, high)``: the freeze-trunk stage draws its rate per trajectory from
+    ``U[low, high]`` (as ``drop_rate_range`` does for the main stage) instead of the constant
+    ``finetune_drop_rate``."""
     finetune_train: Tuple[str, ...] = ("drop_span", "action_head")
     """What stays trainable in the freeze-trunk stage (paper Appendix C.3 variants)."""
     init_from: Optional[str] = None
@@ -213,20 +227,30 @@ class RunConfig:
             raise ValueError(f"max_delay must be an integer >= 0, got {self.max_delay!r}")
         check_rate(self.finetune_drop_rate, "finetune_drop_rate")
         if self.markov_drop is not None:
-            md = self.markov_drop
-            if isinstance(md, str):  # `--set markov_drop=0.2,0.9`
-                md = [t for t in md.replace(" ", "").split(",") if t]
-            try:
-                md = tuple(float(v) for v in md)
-            except (TypeError, ValueError):
-                raise ValueError(f"markov_drop must be two rates (p1, p2), got {self.markov_drop!r}") from None
-            if len(md) != 2:
-                raise ValueError(f"markov_drop must be two rates (p1, p2), got {self.markov_drop!r}")
-            check_rate(md[0], "markov_drop p1")
-            check_rate(md[1], "markov_drop p2")
-            self.markov_drop = md
+            self.markov_drop = _two_rates(self.markov_drop, "markov_drop", "two rates (p1, p2)", ("p1", "p2"))
             if self.drop_rate_start is not None:
                 raise ValueError("markov_drop and drop_rate_start cannot be combined (choose one train-time process)")
+        for name in ("drop_rate_range", "finetune_drop_rate_range"):
+            if getattr(self, name) is not None:
+                low, high = _two_rates(getattr(self, name), name, "two rates (low, high)", ("low", "high"))
+                if low > high:
+                    raise ValueError(f"{name} must be (low, high) with low <= high, got {getattr(self, name)!r}")
+                setattr(self, name, (low, high))
+        if self.drop_rate_range is not None and (self.markov_drop is not None or self.drop_rate_start is not None):
+            raise ValueError("drop_rate_range cannot be combined with markov_drop or drop_rate_start "
+                             "(choose one train-time process)")
+        if self.drop_rate_window is not None:
+            w = self.drop_rate_window
+            try:
+                ok = not isinstance(w, bool) and int(w) == float(w) and int(w) >= 1
+            except (TypeError, ValueError):
+                ok = False
+            if not ok:
+                raise ValueError(f"drop_rate_window must be an integer >= 1 or None, got {w!r}")
+            self.drop_rate_window = int(w)
+            if self.drop_rate_range is None and self.finetune_drop_rate_range is None:
+                warnings.warn("drop_rate_window is set but neither drop_rate_range nor finetune_drop_rate_range "
+                              "is: no rate is drawn, so it changes nothing", stacklevel=3)
         if self.drop_rate_start is not None:
             self.drop_rate_start = float(self.drop_rate_start)  # `--set` passes text
             check_rate(self.drop_rate_start, "drop_rate_start")
@@ -327,3 +351,19 @@ class RunConfig:
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+
+def _two_rates(value, name: str, what: str, parts) -> Tuple[float, float]:
+    """``value`` (a pair, or text such as ``"0.2,0.9"`` from ``--set``) as two checked rates."""
+    pair = value
+    if isinstance(pair, str):
+        pair = [t for t in pair.replace(" ", "").strip("()[]").split(",") if t]
+    try:
+        pair = tuple(float(v) for v in pair)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be {what}, got {value!r}") from None
+    if len(pair) != 2:
+        raise ValueError(f"{name} must be {what}, got {value!r}")
+    for v, part in zip(pair, parts):
+        check_rate(v, f"{name} {part}")
+    return pair

@@ -14,7 +14,8 @@ import torch
 from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.transforms import Compose
 
-from ..drop import counter_uniform, splitmix64_int
+from ..drop import RandomRateDrop, counter_uniform, splitmix64_int
+from ..drop.random_rate import RATE_STREAM_SALT
 
 _MASK64 = (1 << 64) - 1
 # batches up to this size draw in plain Python (identical values, far less per-step overhead)
@@ -103,8 +104,18 @@ class _DropStreams:
             streams = list(range(n)) if self._stream_ids is None else list(self._stream_ids)
             tshape = (*shape, 1)
             seed_hash = splitmix64_int(self.seed & _MASK64)
+            procs = self.processes * n if len(self.processes) == 1 else list(self.processes)
+            # sub-envs whose process draws a rate per episode: (index, process)
+            random = [(i, p) for i, p in enumerate(procs) if isinstance(p, RandomRateDrop)]
+            groups = {}
+            for i, p in random:
+                groups.setdefault(p, []).append(i)
             tables = {
                 "n": n,
+                "random": random,
+                "random_groups": [(p, torch.tensor(ix, dtype=torch.int64, device=device)) for p, ix in groups.items()],
+                "rate_hash": [splitmix64_int(seed_hash ^ ((streams[i] ^ RATE_STREAM_SALT) & _MASK64))
+                              for i, _ in random],
                 "python": n <= _PY_DRAW_MAX and device.type == "cpu",
                 "p_kd": p_kd,
                 "p_dd": p_dd,
@@ -121,10 +132,15 @@ class _DropStreams:
         # The previous frame was dropped iff its span is > 0.
         max_span = self.max_drop_span
         shape, device = span.shape, span.device
+        p_kd, p_dd = tables["p_kd"], tables["p_dd"]
+        if tables["random"]:  # this step's probabilities of the sub-envs with a rate per episode
+            p_kd, p_dd, c_all = list(p_kd), list(p_dd), counter.flatten().tolist()
+            for (i, proc), h in zip(tables["random"], tables["rate_hash"]):
+                p_kd[i], p_dd[i] = proc.env_probabilities_int(h, c_all[i])
         if tables["n"] == 1:
             c, k_prev = counter.item(), span.item()
             drop = (splitmix64_int(tables["stream_hash"][0] ^ (c & _MASK64)) >> 40) * _INV_2_24 < (
-                tables["p_dd"][0] if k_prev > 0 else tables["p_kd"][0]
+                p_dd[0] if k_prev > 0 else p_kd[0]
             )
             k = k_prev + 1 if drop else 0
             if max_span is not None and k > max_span:
@@ -137,8 +153,7 @@ class _DropStreams:
             )
         dropped, spans = [], []
         for h, c, k, pkd, pdd in zip(
-            tables["stream_hash"], counter.flatten().tolist(), span.flatten().tolist(),
-            tables["p_kd"], tables["p_dd"],
+            tables["stream_hash"], counter.flatten().tolist(), span.flatten().tolist(), p_kd, p_dd,
         ):
             drop = (splitmix64_int(h ^ (c & _MASK64)) >> 40) * _INV_2_24 < (pdd if k > 0 else pkd)
             dropped.append(drop)
@@ -154,7 +169,14 @@ class _DropStreams:
         # vectorised (large or accelerator batches); whether any frame was dropped is unknown
         # without a device sync: None
         u = counter_uniform(self._seed_signed, tables["t_streams"], counter)
-        dropped = u < torch.where(span > 0, tables["t_p_dd"], tables["t_p_kd"])
+        p_kd, p_dd = tables["t_p_kd"], tables["t_p_dd"]
+        if tables["random"]:  # sub-envs with a rate per episode: this step's probabilities
+            p_kd, p_dd = p_kd.clone(), p_dd.clone()
+            flat_kd, flat_dd = p_kd.view(-1), p_dd.view(-1)
+            streams, counters = tables["t_streams"].view(-1), counter.reshape(-1)
+            for proc, ix in tables["random_groups"]:
+                flat_kd[ix], flat_dd[ix] = proc.env_probabilities(self._seed_signed, streams[ix], counters[ix])
+        dropped = u < torch.where(span > 0, p_dd, p_kd)
         new_span = torch.where(dropped, span + 1, torch.zeros_like(span))
         if self.max_drop_span is not None:
             new_span = new_span.clamp_max(self.max_drop_span)

@@ -10,7 +10,7 @@ from torchrl.data import Composite
 from torchrl.envs import Transform, TransformedEnv
 from torchrl.envs.transforms import Compose
 
-from ..drop import DropProcess
+from ..drop import DropProcess, RandomRateDrop
 from ._frame_drop_config import check_max_drop_span, check_reset_keys, resolve_processes
 from ._frame_drop_placement import FrameDropPlacementError, check_placement
 from ._frame_drop_specs import _COUNTER_KEY, _SPAN_KEY, added_specs, check_in_keys, held_layout
@@ -232,8 +232,12 @@ class FrameDropTransform(_DropStreams, Transform):
         self.max_drop_span = check_max_drop_span(max_drop_span)
         self.processes = self._resolve_processes(drop_rate, process)
         self._rate_arg = "drop_rate" if process is None else "process"
-        self._p_kd = [_to_float32(float(p.drop_probability(torch.zeros((), dtype=torch.bool)))) for p in self.processes]
-        self._p_dd = [_to_float32(float(p.drop_probability(torch.ones((), dtype=torch.bool)))) for p in self.processes]
+        # fixed probabilities (a RandomRateDrop's come from its episode's rate at each step)
+        fixed = [not isinstance(p, RandomRateDrop) for p in self.processes]
+        self._p_kd = [_to_float32(float(p.drop_probability(torch.zeros((), dtype=torch.bool)))) if f else 0.0
+                      for p, f in zip(self.processes, fixed)]
+        self._p_dd = [_to_float32(float(p.drop_probability(torch.ones((), dtype=torch.bool)))) if f else 0.0
+                      for p, f in zip(self.processes, fixed)]
         self.__dict__["_pairs"] = None
         self._counter_key = _COUNTER_KEY
         self._batch_shape: Optional[torch.Size] = None

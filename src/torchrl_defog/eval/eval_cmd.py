@@ -163,6 +163,7 @@ def evaluate_checkpoints(specs, *, drop_rates, episodes, max_steps, seed, target
             target_return=target_return or agent.cfg.target_return, max_steps=max_steps,
             agent=agent.name, progress=progress, workers=workers, reference=ref,
         )
+        sweep.train_process = agent.train_process
         stem = agent.name.replace("/", "_")
         sweep.to_json(out / f"{stem}.json")
         sweep.to_csv(out / f"{stem}.csv")

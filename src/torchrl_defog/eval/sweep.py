@@ -106,6 +106,8 @@ class DropRateSweep:
     ref_max_score: Optional[float] = None
     #: where the reference returns come from (:class:`ReferenceScores`; None in older JSON files)
     ref_source: Optional[str] = None
+    #: the agent's train-time drop processes (``Agent.train_process``; None when unknown)
+    train_process: Optional[dict] = None
 
     def normalise(self, ret: float) -> float:
         """The normalised score of return ``ret`` (NaN without usable reference returns)."""

@@ -39,9 +39,13 @@ SEQUENCE_FIELDS: FrozenSet[str] = frozenset({
     "max_timestep", "rtg_scale", "batch_size", "lr", "weight_decay", "warmup_steps", "grad_clip",
 })
 #: The main stage's train-time drop process (DeFog, TD3+BC masked).
-DROP_FIELDS: FrozenSet[str] = frozenset({"drop_rate", "drop_rate_start", "markov_drop", "max_delay"})
+DROP_FIELDS: FrozenSet[str] = frozenset({
+    "drop_rate", "drop_rate_start", "markov_drop", "max_delay", "drop_rate_range", "drop_rate_window",
+})
 #: The freeze-trunk stage (DeFog).
-FINETUNE_FIELDS: FrozenSet[str] = frozenset({"finetune_steps", "finetune_drop_rate", "finetune_train"})
+FINETUNE_FIELDS: FrozenSet[str] = frozenset({
+    "finetune_steps", "finetune_drop_rate", "finetune_train", "finetune_drop_rate_range",
+})
 #: The online stage (DT = ODT, DeFog = OnDeFog).
 ONLINE_FIELDS: FrozenSet[str] = frozenset({
     "online_steps", "online_updates_per_rollout", "online_rollouts", "online_buffer_size",
@@ -58,14 +62,34 @@ TD3BC_FIELDS: FrozenSet[str] = frozenset({
 def drop_schedule(cfg):
     """The main-stage train-time drop process: ``cfg.drop_rate``; with ``cfg.drop_rate_start`` set,
     a linear schedule from it to ``drop_rate`` over the main stage's mask draws (the paper's
-    Atari 0 -> 0.8); with ``cfg.markov_drop`` set, that :class:`~torchrl_defog.MarkovDrop`."""
+    Atari 0 -> 0.8); with ``cfg.markov_drop`` set, that :class:`~torchrl_defog.MarkovDrop`; with
+    ``cfg.drop_rate_range`` set, a :class:`~torchrl_defog.RandomRateDrop` over it."""
     from ...drop import LinearDropRate, MarkovDrop
 
+    if cfg.drop_rate_range is not None:
+        return random_rate(cfg.drop_rate_range, cfg)
     if cfg.markov_drop is not None:
         return MarkovDrop(*cfg.markov_drop)
     if cfg.drop_rate_start is None:
         return cfg.drop_rate
     return LinearDropRate(cfg.drop_rate_start, cfg.drop_rate, max(cfg.steps // cfg.update_interval, 1))
+
+
+def random_rate(rate_range, cfg):
+    """The :class:`~torchrl_defog.RandomRateDrop` of ``rate_range`` (``cfg.drop_rate_window``)."""
+    from ...drop import RandomRateDrop
+
+    return RandomRateDrop(*rate_range, window=cfg.drop_rate_window)
+
+
+def finetune_process(cfg):
+    """The freeze-trunk stage's drop process: Bernoulli at ``cfg.finetune_drop_rate``, or a rate
+    per trajectory from ``cfg.finetune_drop_rate_range``."""
+    from ...drop import BernoulliDrop
+
+    if cfg.finetune_drop_rate_range is not None:
+        return random_rate(cfg.finetune_drop_rate_range, cfg)
+    return BernoulliDrop(cfg.finetune_drop_rate)
 
 
 @dataclass
@@ -138,7 +162,8 @@ class MainStage(Stage):
 
 class FreezeTrunkStage(Stage):
     """DeFog's freeze-trunk stage (paper 3.2.4): ``cfg.finetune_steps`` steps training only
-    ``cfg.finetune_train`` at ``cfg.finetune_drop_rate``, mask interval one fifth of the main one."""
+    ``cfg.finetune_train`` at ``cfg.finetune_drop_rate`` (or a rate per trajectory from
+    ``cfg.finetune_drop_rate_range``), mask interval one fifth of the main one."""
 
     name = "finetune"
 
@@ -151,7 +176,7 @@ class FreezeTrunkStage(Stage):
         cfg = run.cfg
         trainer.register_hook(
             FreezeTrunkHook(
-                run.policy, run.sampler, at_step=start, drop_rate=cfg.finetune_drop_rate,
+                run.policy, run.sampler, at_step=start, process=run.method.finetune_drop_process(cfg),
                 update_interval=max(cfg.update_interval // 5, 1),
                 make_optimizer=lambda params: run.new_optimizer(params),
                 train=cfg.finetune_train,
@@ -252,6 +277,24 @@ class Method:
     def max_delay(self, cfg) -> int:
         """The main stage's train-time frame delays (0: none)."""
         return 0
+
+    def finetune_drop_process(self, cfg):
+        """The freeze-trunk stage's train-time drop process (``None``: the method has no such stage)."""
+        return None
+
+    def train_drop_processes(self, cfg) -> dict:
+        """The train-time drop processes of a run of ``cfg`` as plain data, per offline stage
+        (``{"main": ..., "finetune": ...}``; ``None`` for a stage that drops nothing): what a
+        sweep of its checkpoint records of how it was trained."""
+        from ...drop import as_drop_schedule, drop_schedule_to_state
+
+        main = self.drop_process(cfg)
+        out = {"main": None if isinstance(main, (int, float)) and main == 0 else
+               drop_schedule_to_state(as_drop_schedule(main))}
+        ft = self.finetune_drop_process(cfg) if getattr(cfg, "finetune_steps", 0) else None
+        if ft is not None:
+            out["finetune"] = drop_schedule_to_state(as_drop_schedule(ft))
+        return out
 
     # -- building -------------------------------------------------------------------------
     def model_kwargs(self, cfg, family, stats) -> dict:

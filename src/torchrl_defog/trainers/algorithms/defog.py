@@ -5,7 +5,16 @@ from __future__ import annotations
 
 from typing import List
 
-from .base import DROP_FIELDS, FINETUNE_FIELDS, FreezeTrunkStage, MainStage, OnlineStage, ReadsDropSchedule, Stage
+from .base import (
+    DROP_FIELDS,
+    FINETUNE_FIELDS,
+    FreezeTrunkStage,
+    MainStage,
+    OnlineStage,
+    ReadsDropSchedule,
+    Stage,
+    finetune_process,
+)
 from .dt import DTMethod
 
 __all__ = ["DeFogMethod"]
@@ -37,3 +46,6 @@ class DeFogMethod(ReadsDropSchedule, DTMethod):
 
     def default_online_drop_rate(self, cfg) -> float:
         return float(cfg.drop_rate)
+
+    def finetune_drop_process(self, cfg):
+        return finetune_process(cfg)
