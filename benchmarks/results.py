@@ -405,7 +405,7 @@ def _seeds(agg, setting, agent) -> int:
 
 
 def schedule_verdict(agg, settings, min_seeds=3):
-    """Issue #25's rule for the 0-to-rate schedule: does it beat the constant rate on the mean
+    """The rule for the 0-to-rate schedule becoming the default: does it beat the constant rate on the mean
     over test rates on at least 6 of 9 settings without losing claim 1 where the constant rate
     has it? Returns (lines of the section, decision True / False / None while settings or
     seeds, fewer than ``min_seeds`` per agent, are missing)."""
@@ -429,7 +429,7 @@ def schedule_verdict(agg, settings, min_seeds=3):
     decision = None if complete < len(settings) or thin else (wins >= 6 and not lost)
     verdict = (f"The schedule beats the constant rate on {wins} of {complete} settings with both agents"
                + (f" and loses claim 1 on {', '.join(lost)}" if lost else ", losing claim 1 nowhere")
-               + ". Rule (issue #25): at least 6 of 9 and no claim 1 lost. ")
+               + ". Rule: at least 6 of 9 and no claim 1 lost. ")
     verdict += (f"Not decided yet: {len(settings) - complete} of {len(settings)} settings missing, "
                 f"{thin} with fewer than {min_seeds} seeds." if decision is None
                 else "Decision: the schedule becomes the base presets' default." if decision
@@ -534,7 +534,11 @@ def write_report(out: Path, budget: str, command: str, roots=None) -> Path:
     roots = [Path(r) for r in (roots or [out])]
     rows = load_rows(roots)
     if not rows:
-        raise SystemExit(f"no sweep files under {', '.join(map(str, roots))}: run the table first")
+        runs = find_runs(roots)
+        hint = (f"{len(runs)} run directories there have no sweeps/*.json: a Hydra grid writes them with "
+                "drop_sweep.enabled=true; for runs already trained, `defog eval NAME=RUN/final.pt --out RUN/sweeps` "
+                "writes them") if runs else "train the grid first (python benchmarks/results.py), or point --from at it"
+        raise SystemExit(f"no sweep files under {', '.join(map(str, roots))}: {hint}")
     out.mkdir(parents=True, exist_ok=True)
     agg = aggregate_seeds(rows)
     episodes = "/".join(str(n) for n in sorted({r["episodes"] for r in rows}))

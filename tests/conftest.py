@@ -28,3 +28,13 @@ def device():
     if dev.type == "mps" and not torch.backends.mps.is_available():
         pytest.skip(f"DEFOG_TEST_DEVICE={TEST_DEVICE} but MPS is not available")
     return dev
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset_root(tmp_path_factory):
+    """A small Hopper medium dataset generated from the bundled policy (a few seconds)."""
+    from torchrl_defog.datasets import generate_dataset
+
+    root = tmp_path_factory.mktemp("minari")
+    generate_dataset("hopper", "medium", steps=1500, out=root)
+    return root

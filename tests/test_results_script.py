@@ -326,3 +326,21 @@ def test_means_table_exact_small_case(results):
     assert lines == ["| setting | DeFog | DT |", "|---|---|---|",  # no TD3+BC anywhere: no column
                      "| hopper-medium | 50.0 | 30.0 (2 seeds) |",
                      "| walker2d-medium | - | 7.0 (1 seed) |"]
+
+
+def test_report_over_runs_without_sweeps_names_the_switch(results, tmp_path):
+    (tmp_path / "grid" / "0").mkdir(parents=True)
+    (tmp_path / "grid" / "0" / "config.json").write_text(json.dumps({"env": "hopper", "level": "medium", "seed": 0}))
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(SystemExit, match=r"1 run directories there have no sweeps/\*\.json: .*drop_sweep\.enabled=true"):
+        results.main(["--from", str(tmp_path / "grid"), "--out", str(tmp_path / "out")])
+    with pytest.raises(SystemExit, match="train the grid first"):
+        results.main(["--from", str(tmp_path / "empty"), "--out", str(tmp_path / "out")])
+
+
+def test_candidate_runs_set_their_train_process(results, tmp_path):
+    for run, (_, fields) in results.CANDIDATES.items():
+        cfg = results.run_config("hopper-medium", 0, run, tmp_path, "base", 30000)
+        assert all(getattr(cfg, k) == (tuple(v) if isinstance(v, tuple) else v) for k, v in fields.items()), run
+        assert cfg.drop_rate_range == (0.0, 1.0)
+    assert set(results.DEV_SETTINGS) <= {f"{e}-{lv}" for e in results.ENVS for lv in results.LEVELS}

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from torchrl_defog.data import DatasetStats
-from torchrl_defog.data import minari as loader
+from torchrl_defog.data import minari_hub as loader
 from torchrl_defog.data.minari import DownloadError, dataset_info, load_dataset, resolve_dataset_path
 
 httpx2 = pytest.importorskip("httpx2")  # huggingface_hub's HTTP client (Minari's default remote)

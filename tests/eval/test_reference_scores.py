@@ -116,7 +116,7 @@ def test_no_reference_returns_at_all_warns_and_gives_nan(trained, tmp_path, caps
 
 
 def test_eval_download_offline_is_one_line_exit_2(trained, tmp_path, capsys, monkeypatch):
-    from torchrl_defog.data import minari as loader
+    from torchrl_defog.data import minari_hub as loader
 
     monkeypatch.setattr(loader.socket, "create_connection", lambda *a, **k: _Socket())
     monkeypatch.setattr("minari.download_dataset", _connect_error)

@@ -72,9 +72,9 @@ def test_every_preset_option_is_the_preset():
 
 def test_field_paths_cover_runconfig_and_the_docs():
     assert set(FIELD_PATHS) == {f.name for f in dataclasses.fields(RunConfig)} - {"method"}
-    docs = (ROOT / "docs" / "hydra.md").read_text()  # every section key; the rest keep their own names
+    docs = (ROOT / "docs" / "guides" / "hydra.md").read_text()  # every section key; the rest keep their own names
     missing = [p for p in FIELD_PATHS.values() if "." in p and f"`{p}`" not in docs]
-    assert not missing, f"docs/hydra.md lacks {missing}"
+    assert not missing, f"docs/guides/hydra.md lacks {missing}"
 
 
 def test_core_package_never_imports_hydra():

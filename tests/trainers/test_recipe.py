@@ -42,9 +42,14 @@ def test_dt_baseline_has_no_drop_span_input(tiny_dataset_root, tmp_path):
     assert load_checkpoint(out["final"])["step"] == 20  # no finetune stage for DT
 
 
+#: a train-time rate per trajectory (window) in both stages: its mask draws resume exactly too
+RANDOM_RATES = dict(drop_rate_range=(0.0, 1.0), finetune_drop_rate_range=(0.5, 1.0), drop_rate_window=4)
+
+
+@pytest.mark.parametrize("extra", [{}, RANDOM_RATES], ids=["constant", "random_rate"])
 @pytest.mark.parametrize("stop_at", [12, 25])  # in the main stage / in the finetune stage
-def test_resume_equals_uninterrupted(tiny_dataset_root, tmp_path, monkeypatch, stop_at):
-    ref = train_run(_cfg(tiny_dataset_root), tmp_path / "ref", progress=False)
+def test_resume_equals_uninterrupted(tiny_dataset_root, tmp_path, monkeypatch, stop_at, extra):
+    ref = train_run(_cfg(tiny_dataset_root, **extra), tmp_path / "ref", progress=False)
 
     real_step = OfflineTrainer.optim_step
     fired = {"done": False}
@@ -56,12 +61,12 @@ def test_resume_equals_uninterrupted(tiny_dataset_root, tmp_path, monkeypatch, s
         return real_step(self)
 
     monkeypatch.setattr(OfflineTrainer, "optim_step", interrupting)
-    part = train_run(_cfg(tiny_dataset_root), tmp_path / "part", progress=False)
+    part = train_run(_cfg(tiny_dataset_root, **extra), tmp_path / "part", progress=False)
     assert part.get("interrupted")
     assert load_checkpoint(part["checkpoint"])["trainer"]["step"] == stop_at
     with pytest.raises(FileExistsError, match="resume"):
-        train_run(_cfg(tiny_dataset_root), tmp_path / "part", progress=False)
-    resumed = train_run(_cfg(tiny_dataset_root), tmp_path / "part", resume=True, progress=False)
+        train_run(_cfg(tiny_dataset_root, **extra), tmp_path / "part", progress=False)
+    resumed = train_run(_cfg(tiny_dataset_root, **extra), tmp_path / "part", resume=True, progress=False)
     assert _policy_equal(ref["final"], resumed["final"])
     assert _policy_equal(ref["main"], resumed["main"])
 

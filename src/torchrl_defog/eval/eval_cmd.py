@@ -23,6 +23,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "0,0.1,...,0.9 unless its run set others)")
     p.add_argument("--markov", default=None, metavar="P_DD",
                    help="use Markov drops with this p_drop_to_drop (stationary rate = each drop rate)")
+    p.add_argument("--random-rate", action="append", default=[], metavar="LOW,HIGH",
+                   help="add a condition whose drop rate is drawn per episode from U[LOW, HIGH] (a link whose "
+                        "rate is unknown); repeat for several ranges")
     p.add_argument("--env", default=None, help="evaluate on this env (default: the checkpoint's)")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--max-steps", type=int, default=1000)
@@ -50,6 +53,22 @@ def parse_rates(text: str):
     if len(set(rates)) != len(rates):
         raise ValueError(f"duplicate drop rates in {text!r}")
     return rates
+
+
+def parse_random_rates(items) -> list:
+    """``["0,1", "0.5,0.9"]`` -> the :class:`~torchrl_defog.RandomRateDrop` conditions of ``--random-rate``."""
+    from ..drop import RandomRateDrop
+
+    out = []
+    for item in items:
+        parts = [t for t in str(item).replace(" ", "").split(",") if t]
+        try:
+            if len(parts) != 2:
+                raise ValueError("expected two rates LOW,HIGH")
+            out.append(RandomRateDrop(float(parts[0]), float(parts[1])))
+        except ValueError as err:
+            raise ValueError(f"--random-rate {item!r}: {err}") from None
+    return out
 
 
 def markov_with_rate(rate: float, p_dd: float):
@@ -135,7 +154,7 @@ def reference_scores(agent, env: str, *, download: bool = False):
 
 
 def evaluate_checkpoints(specs, *, drop_rates, episodes, max_steps, seed, target_return, out, progress=True,
-                         markov=None, env=None, workers=None, device="cpu", download=False):
+                         markov=None, env=None, workers=None, device="cpu", download=False, random_rates=()):
     from ..agents import load_agent
     from .plot import plot_drop_curves
     from .sweep import evaluate_drop_rates
@@ -157,7 +176,7 @@ def evaluate_checkpoints(specs, *, drop_rates, episodes, max_steps, seed, target
         else:
             print(f"{agent.name}: {ref.describe()}")
         rates = list(agent.cfg.eval_drop_rates) if drop_rates is None else drop_rates
-        conds = rates if markov is None else [markov_with_rate(r, markov) for r in rates]
+        conds = (rates if markov is None else [markov_with_rate(r, markov) for r in rates]) + list(random_rates)
         sweep = evaluate_drop_rates(
             agent.inference, agent_env, drop_rates=conds, episodes=episodes, seed=seed,
             target_return=target_return or agent.cfg.target_return, max_steps=max_steps,
@@ -183,6 +202,7 @@ def run(args: argparse.Namespace) -> int:
             seed=args.seed, target_return=args.target_return, out=args.out,
             progress=not args.no_progress, markov=None if args.markov is None else float(args.markov),
             env=args.env, workers=args.workers, device=args.device, download=args.download,
+            random_rates=parse_random_rates(args.random_rate),
         )
     except (ValueError, FileNotFoundError, DownloadError) as err:
         print(f"defog eval: error: {err}", file=sys.stderr)

@@ -76,7 +76,10 @@ def _draw_panel(ax, rows, ykey: str, ekey: str, colors: Optional[dict] = None, a
         by_agent[r["agent"]].append(r)
     order = [a for a in agents if a in by_agent] if agents is not None else sorted(by_agent)
     for agent in order:
-        rs = sorted(by_agent[agent], key=lambda r: r["drop_rate"])
+        # the curve: conditions that are a test rate ("0.3"); others (a rate drawn per episode,
+        # "U(0,1)"; a Markov process) are points at their mean rate, labelled, off the curve
+        curve = [r for r in by_agent[agent] if _is_rate(r.get("condition", 0.0))]
+        rs = sorted(curve, key=lambda r: r["drop_rate"])
         x = [r["drop_rate"] for r in rs]
         y = [r[ykey] for r in rs]
         e = [_nan_to_zero(r.get(ekey, 0.0)) for r in rs]
@@ -84,6 +87,20 @@ def _draw_panel(ax, rows, ykey: str, ekey: str, colors: Optional[dict] = None, a
         (line,) = ax.plot(x, y, marker="o", ms=3, label=agent, **kw)
         ax.fill_between(x, [a - b for a, b in zip(y, e)], [a + b for a, b in zip(y, e)],
                         color=line.get_color(), alpha=0.2)
+        for r in by_agent[agent]:
+            if not _is_rate(r.get("condition", 0.0)):
+                ax.errorbar([r["drop_rate"]], [r[ykey]], yerr=[_nan_to_zero(r.get(ekey, 0.0))], fmt="D",
+                            ms=5, color=line.get_color(), capsize=2)
+                ax.annotate(str(r["condition"]), (r["drop_rate"], r[ykey]), textcoords="offset points",
+                            xytext=(4, 4), fontsize=7, color=line.get_color())
+
+
+def _is_rate(condition) -> bool:
+    try:
+        float(condition)
+    except (TypeError, ValueError):
+        return False
+    return True
 
 
 def _save(fig, path) -> Path:

@@ -43,10 +43,12 @@ def condition_key(process: DropProcess) -> int:
 
 
 def _label(process: DropProcess) -> str:
-    from ..drop import BernoulliDrop
+    from ..drop import BernoulliDrop, RandomRateDrop
 
     if isinstance(process, BernoulliDrop):
         return f"{process.p:g}"
+    if isinstance(process, RandomRateDrop) and process.window is None and process.burst_length is None:
+        return f"U({process.low:g},{process.high:g})"
     return repr(process)
 
 

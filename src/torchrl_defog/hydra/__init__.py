@@ -13,7 +13,7 @@ imports Hydra.
 - ``python -m torchrl_defog.hydra`` (:func:`main`, the ``defog-hydra`` command): one run, or a
   grid with ``-m``, composed from ``preset=<name>`` (one option per preset), ``method=<name>``
   and TorchRL-style overrides (``optim.lr=1e-4``; the mapping is :data:`FIELD_PATHS`); the run
-  directory is Hydra's, a rerun continues it (:mod:`.app`, ``docs/hydra.md``);
+  directory is Hydra's, a rerun continues it (:mod:`.app`, ``docs/guides/hydra.md``);
 - :func:`run_config`: a composed config back to the :class:`~torchrl_defog.configs.RunConfig`
   ``defog train`` would build for the same settings.
 

@@ -82,6 +82,8 @@ def _ensure_dataset(run_cfg, wait_s: float = 3600.0, poll_s: float = 5.0) -> Non
     target = Path(run_cfg.dataset_root) / dataset_id_for(run_cfg.env, run_cfg.level)
     if target.exists():
         return
+    log.info("collect_missing: making dataset %s under %s from the bundled behaviour policy (it is not there)",
+             dataset_id_for(run_cfg.env, run_cfg.level), run_cfg.dataset_root)
     try:
         collect_dataset(run_cfg.env, run_cfg.level, seed=0, out=run_cfg.dataset_root, progress=False)
     except FileExistsError:  # another job collects it (its lock), or has just finished

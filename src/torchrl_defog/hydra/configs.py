@@ -12,7 +12,8 @@ group               name                              builds
 ``transform``       ``frame_drop``                    :class:`~torchrl_defog.envs.FrameDropTransform`
 ``transform``       ``frame_delay``                   :class:`~torchrl_defog.envs.FrameDelayTransform`
 ``drop_process``    ``bernoulli``, ``markov``,        :class:`~torchrl_defog.BernoulliDrop`,
-                    ``linear``                        :class:`~torchrl_defog.MarkovDrop`,
+                    ``random_rate``, ``linear``       :class:`~torchrl_defog.MarkovDrop`,
+                                                      :class:`~torchrl_defog.RandomRateDrop`,
                                                       :class:`~torchrl_defog.LinearDropRate` (sampler)
 ``sampler``         ``frame_drop``                    :class:`~torchrl_defog.data.FrameDropSampler`
 ``storage``         ``frame_drop``                    :class:`~torchrl_defog.data.FrameDropStorage`
@@ -62,7 +63,7 @@ from torchrl.trainers.algorithms.configs.trainers import TrainerConfig
 from torchrl.trainers.algorithms.configs.transforms import TransformConfig
 
 __all__ = [
-    "BernoulliDropConfig", "MarkovDropConfig", "LinearDropRateConfig", "FrameDropTransformConfig",
+    "BernoulliDropConfig", "MarkovDropConfig", "RandomRateDropConfig", "LinearDropRateConfig", "FrameDropTransformConfig",
     "FrameDelayTransformConfig", "FrameDropSamplerConfig", "FrameDropStorageConfig", "MinariDatasetConfig",
     "DeFogBufferConfig", "TransitionBufferConfig", "DTTransformerConfig", "DropSpanDecisionTransformerConfig",
     "DeFogActorConfig", "OnlineDeFogActorConfig", "DeFogPolicyConfig", "DTLossConfig", "OnlineDTLossConfig",
@@ -99,6 +100,18 @@ class MarkovDropConfig(DropProcessConfig):
     p_keep_to_drop: float = 0.2
     p_drop_to_drop: float = 0.9
     _target_: str = "torchrl_defog.drop.MarkovDrop"
+
+
+@dataclass
+class RandomRateDropConfig(DropProcessConfig):
+    """:class:`~torchrl_defog.RandomRateDrop`: a rate per trajectory (or per ``window`` steps)
+    from ``U[low, high]``; in a ``FrameDropTransform``, a rate per episode and sub-env."""
+
+    low: float = 0.0
+    high: float = 1.0
+    window: Optional[int] = None
+    burst_length: Optional[float] = None
+    _target_: str = "torchrl_defog.drop.RandomRateDrop"
 
 
 @dataclass
@@ -438,6 +451,7 @@ COMPONENTS = (
     ("transform", "frame_delay", FrameDelayTransformConfig),
     ("drop_process", "bernoulli", BernoulliDropConfig),
     ("drop_process", "markov", MarkovDropConfig),
+    ("drop_process", "random_rate", RandomRateDropConfig),
     ("drop_process", "linear", LinearDropRateConfig),
     ("sampler", "frame_drop", FrameDropSamplerConfig),
     ("storage", "frame_drop", FrameDropStorageConfig),

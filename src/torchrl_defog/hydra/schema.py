@@ -12,12 +12,12 @@ section            keys (RunConfig field where it differs)
 =================  ====================================================================================
 ``env``            ``name`` (env), ``level``, ``target_return``
 ``replay_buffer``  ``dataset``, ``dataset_root``, ``batch_size``
-``sampler``        ``drop_rate``, ``drop_rate_start``, ``markov_drop``, ``max_delay``, ``update_interval``,
-                   ``length_weighted``
+``sampler``        ``drop_rate``, ``drop_rate_start``, ``markov_drop``, ``drop_rate_range``,
+                   ``drop_rate_window``, ``max_delay``, ``update_interval``, ``length_weighted``
 ``network``        ``hidden``, ``n_layer``, ``n_head``, ``context_len``, ``dropout``, ``head``,
                    ``max_drop_span``, ``timestep_embedding``, ``max_timestep``, ``rtg_scale``
 ``optim``          ``lr``, ``weight_decay``, ``warmup_steps``, ``grad_clip``, ``steps``
-``finetune``       ``steps``, ``drop_rate``, ``train`` (``finetune_*``)
+``finetune``       ``steps``, ``drop_rate``, ``drop_rate_range``, ``train`` (``finetune_*``)
 ``online``         ``steps``, ``lr``, ``drop_rate``, ... (``online_*``)
 ``td3bc``          ``alpha``, ``tau``, ``lr``, ``batch_size``, ... (``td3bc_*``)
 ``eval``           ``drop_rates``, ``episodes``, ``max_steps``, ``every`` (``eval_*``)
@@ -49,7 +49,8 @@ __all__ = [
 SECTIONS = (
     ("env", {"name": "env", "level": "level", "target_return": "target_return"}),
     ("replay_buffer", {"dataset": "dataset", "dataset_root": "dataset_root", "batch_size": "batch_size"}),
-    ("sampler", ("drop_rate", "drop_rate_start", "markov_drop", "max_delay", "update_interval", "length_weighted")),
+    ("sampler", ("drop_rate", "drop_rate_start", "markov_drop", "drop_rate_range", "drop_rate_window", "max_delay",
+                 "update_interval", "length_weighted")),
     ("network", ("hidden", "n_layer", "n_head", "context_len", "dropout", "head", "max_drop_span",
                  "timestep_embedding", "max_timestep", "rtg_scale")),
     ("optim", ("lr", "weight_decay", "warmup_steps", "grad_clip", "steps")),

@@ -214,7 +214,7 @@ class DeFogInferenceWrapper(TensorDictModuleBase):
 
     @property
     def context_len(self) -> int:
-        """Deprecated name of :attr:`inference_context`."""
+        """Deprecated name of ``inference_context`` (the context length K)."""
         return self.inference_context
 
     @property

@@ -1,6 +1,6 @@
 # The entry point's config: python -m torchrl_defog.hydra [preset=NAME] [method=NAME] [path=value ...]
 # The schema (defog_schema) and the preset / method options are made by torchrl_defog.hydra.register()
-# from torchrl_defog.configs.PRESETS and the method registry; the override paths are in docs/hydra.md.
+# from torchrl_defog.configs.PRESETS and the method registry; the override paths are in docs/guides/hydra.md.
 defaults:
   - defog_schema
   - _self_

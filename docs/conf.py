@@ -1,0 +1,254 @@
+"""Sphinx configuration of the torchrl_defog documentation site.
+
+Build: ``pip install -e ".[docs]" && sphinx-build -W -b html docs docs/_build/html``.
+
+The API reference is generated from the packages' ``__all__`` at build time (``api/*.rst``,
+one page per group, one page per public name through autosummary), so a new public name
+appears without editing the docs; the Markdown pages (guides, architecture, results) are read
+by myst-parser from their own sources.
+"""
+from __future__ import annotations
+
+import importlib
+import os
+import re
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+sys.path.insert(0, str(ROOT / "src"))
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+project = "torchrl_defog"
+author = "The torchrl_defog authors"
+copyright = "2026, The torchrl_defog authors"
+release = importlib.import_module("torchrl_defog").__version__
+
+extensions = [
+    "sphinx.ext.autodoc",
+    "sphinx.ext.autosummary",
+    "sphinx.ext.napoleon",
+    "sphinx.ext.viewcode",
+    "myst_parser",
+]
+source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
+exclude_patterns = ["_build", "probe_hcmr/*", "atari/*.json"]
+root_doc = "index"
+templates_path = ["_templates"]
+
+# -- autodoc / napoleon (the docstrings are Google style) ------------------------------------
+autosummary_generate = True
+autosummary_imported_members = True
+autodoc_default_options = {"members": True, "show-inheritance": True, "member-order": "bysource"}
+autodoc_typehints = "signature"
+autodoc_typehints_format = "short"
+autodoc_mock_imports = ["hydra_plugins"]
+napoleon_google_docstring = True
+napoleon_numpy_docstring = False
+napoleon_use_rtype = False
+napoleon_use_param = False  # "Args:" as a list: its types are prose ("float or schedule")
+napoleon_use_keyword = False
+add_module_names = False
+
+# -- cross references: broken ones are errors (-W), except names of other projects ------------
+# The site is built offline (no intersphinx inventories can be fetched), so references into
+# torch, TorchRL, tensordict, numpy, gymnasium and the standard library are left unresolved
+# on purpose; every reference to this package must resolve.
+nitpicky = True
+nitpick_ignore_regex = [
+    (r"py:.*", r"(torch|torchrl|tensordict|numpy|np|gymnasium|gym|minari|hydra|omegaconf|matplotlib|h5py|"
+               r"transformers|ale_py|tqdm|submitit|hydra_plugins|typing_extensions|collections|concurrent|"
+               r"dataclasses|pathlib|argparse|socket|threading|enum|abc|os|io|json|typing)(\..*)?"),
+    (r"py:.*", r"(Tensor|TensorDict|TensorDictBase|NestedKey|Path|Module|Optional|Union|Callable|Sequence|"
+               r"Iterable|Mapping|Any|List|Dict|Tuple|FrozenSet|Literal|optional|callable|iterable|"
+               r"sequence|dict|list|tuple|int|float|str|bool|bytes|None|object|type|array|ndarray|"
+               r"Generator|device|dtype|Size|Composite|TensorSpec|EnvBase|Transform|ReplayBuffer|"
+               r"Sampler|Storage|Writer|Parameter|Optimizer|LRScheduler|DictConfig|Namespace|"
+               r"ArgumentParser|PathLike|Iterator|Self|T|default|shape|N|B|K|TensorDictModule|"
+               r"TensorDictModuleBase|DecisionTransformer\.DTConfig|DTConfig|ProbabilisticActor|Logger)"),
+    (r"py:.*", r".*\.(Tensor|Generator|Module|Path|Parameter)"),
+]
+
+# -- HTML ------------------------------------------------------------------------------------
+html_theme = "pydata_sphinx_theme"
+html_title = "torchrl_defog"
+html_static_path: list = []
+html_theme_options = {
+    "navigation_depth": 3,
+    "header_links_before_dropdown": 5,
+    "show_toc_level": 2,
+    "secondary_sidebar_items": ["page-toc"],
+    "footer_start": ["copyright"],
+}
+myst_heading_anchors = 3
+myst_enable_extensions = ["colon_fence"]
+suppress_warnings = ["myst.header"]  # pages included from the repository root start at level 2
+
+# -- the API reference, grouped as TorchRL groups its own ----------------------------------
+API_GROUPS = [
+    ("envs", "Envs and transforms", "Frame dropping on the env side, and the drop processes both sides share.",
+     ["torchrl_defog.envs", "torchrl_defog.drop"]),
+    ("data", "Data", "Train-time frame dropping for TorchRL replay buffers, datasets and their generation.",
+     ["torchrl_defog.data", "torchrl_defog.datasets"]),
+    ("modules", "Modules", "The drop-span Decision Transformer, its actors and inference wrappers.",
+     ["torchrl_defog.modules"]),
+    ("objectives", "Objectives", "Losses beside TorchRL's own DTLoss / OnlineDTLoss.",
+     ["torchrl_defog.objectives"]),
+    ("trainers", "Trainers", "The offline loop, the stage hooks, checkpoints, the methods.",
+     ["torchrl_defog.trainers", "torchrl_defog.trainers.algorithms"]),
+    ("eval", "Evaluation", "Return versus test drop rate: sweeps, scores and plots.",
+     ["torchrl_defog.eval", "torchrl_defog.agents"]),
+    ("deploy", "Deploy", "A streaming controller, exported policies, frame-delay arithmetic.",
+     ["torchrl_defog.deploy"]),
+    ("configs", "Configs and Hydra", "Run configs, presets, and the Hydra ConfigStore entries.",
+     ["torchrl_defog.configs", "torchrl_defog.hydra"]),
+    ("families", "Env families", "The MuJoCo and Atari families and their registry.",
+     ["torchrl_defog.families"]),
+    ("base", "Devices, files and errors", "Device and precision choice, atomic writes and weights-only loads, "
+     "the package's exceptions.", ["torchrl_defog.devices", "torchrl_defog.io", "torchrl_defog.errors"]),
+]
+
+
+def public_names(module_name: str) -> list:
+    """The module's public names (its ``__all__``), in their order."""
+    module = importlib.import_module(module_name)
+    names = getattr(module, "__all__", None)
+    if names is None:
+        raise RuntimeError(f"{module_name} has no __all__: the API reference lists public names from it")
+    return list(names)
+
+
+def write_api_pages() -> None:
+    api = HERE / "api"
+    api.mkdir(exist_ok=True)
+    toc = []
+    for slug, title, blurb, modules in API_GROUPS:
+        lines = [title, "=" * len(title), "", blurb, ""]
+        for mod in modules:
+            lines += [f"``{mod}``", "-" * (len(mod) + 4), "", f".. automodule:: {mod}", "   :no-members:", "",
+                      f".. currentmodule:: {mod}", "", ".. autosummary::", "   :toctree: generated",
+                      "   :nosignatures:", ""]
+            lines += [f"   {name}" for name in public_names(mod)] + [""]
+        text = "\n".join(lines)
+        page = api / f"{slug}.rst"
+        if not page.exists() or page.read_text() != text:  # unchanged pages keep their mtime
+            page.write_text(text)
+        toc.append(f"   {slug}")
+    index = "\n".join(["API reference", "=============", "",
+                       "Every public name of every subpackage, with the example of its docstring.", "",
+                       ".. toctree::", "   :maxdepth: 1", "", *toc, ""])
+    if not (api / "index.rst").exists() or (api / "index.rst").read_text() != index:
+        (api / "index.rst").write_text(index)
+
+
+write_api_pages()
+
+
+# -- napoleon: attribute docstrings here are prose ---------------------------------------------
+# Napoleon reads the first line of an attribute's docstring as "type: description", so a field
+# documented as "Re-draw the mask every this many batches (paper: 100)." would get the type
+# "Re-draw the mask ... (paper". The package never writes types there (the annotations carry them).
+from sphinx.ext.napoleon.docstring import GoogleDocstring  # noqa: E402
+
+
+def _attribute_as_prose(self):
+    return self._consume_to_end()
+
+
+GoogleDocstring._parse_attribute_docstring = _attribute_as_prose
+
+
+# -- references to re-exported names --------------------------------------------------------
+# Docstrings name classes where users import them (``torchrl_defog.MarkovDrop``,
+# ``torchrl_defog.data.sampler.FrameDropSampler``); the reference documents each once, under its
+# subpackage. A reference into the package that does not resolve as written resolves to the one
+# documented object of that name, or stays broken (an error with -W).
+def _real_object(dotted: str) -> bool:
+    """Whether ``dotted`` names an object that exists (a module, or an attribute path in one)."""
+    parts = dotted.split(".")
+    for cut in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:cut]))
+        except ImportError:
+            continue
+        try:
+            for attr in parts[cut:]:
+                obj = getattr(obj, attr)
+        except AttributeError:
+            return False
+        return True
+    return False
+
+
+def _package_attribute(name: str) -> bool:
+    """Whether a module of the package already imported defines ``name`` (a short reference)."""
+    head = name.split(".")[0]
+    return any(mod.startswith("torchrl_defog") and hasattr(obj, head) and _real_object(f"{mod}.{name}")
+               for mod, obj in list(sys.modules.items()) if obj is not None)
+
+
+def _candidates(node) -> list:
+    """Where a reference may point: as written, and inside the class / module it was written in."""
+    target = node.get("reftarget", "").lstrip("~.")
+    module, cls = node.get("py:module"), node.get("py:class")
+    out = [target]
+    if module and cls:
+        out.append(f"{module}.{cls}.{target}")
+    if module:
+        out.append(f"{module}.{target}")
+    return [c for c in out if c.startswith("torchrl_defog")]
+
+
+def _resolve_reexport(app, env, node, contnode):
+    if node.get("refdomain") != "py":
+        return None
+    target = node.get("reftarget", "")
+    internal = next((c for c in _candidates(node) if _real_object(c)), None)
+    if internal is None and not target.startswith("torchrl_defog") and _package_attribute(target.lstrip("~.")):
+        internal = target
+    if not target.startswith("torchrl_defog."):
+        # a short name of the package's own (a method of the same class, a module function):
+        # the site does not document it on its own page; it is shown as code. A short name that
+        # exists nowhere stays broken.
+        return contnode if internal is not None and not _is_foreign(target) else None
+    domain = env.get_domain("py")
+    name = target.rsplit(".", 1)[-1]
+    owner = target.rsplit(".", 2)[-2] if target.count(".") >= 2 else None
+    found = [full for full in domain.objects
+             if full.startswith("torchrl_defog.") and full.rsplit(".", 1)[-1] == name
+             and (owner is None or not owner[:1].isupper() or full.rsplit(".", 2)[-2] == owner)]
+    places = {(domain.objects[full].docname, domain.objects[full].node_id): full for full in found}
+    if len(places) != 1:  # an object is listed under its public and its canonical name
+        # an internal object the reference does not document (a private helper, an internal
+        # module): shown as code; a name that does not exist stays broken
+        return contnode if internal is not None else None
+    from sphinx.util.nodes import make_refnode
+
+    (docname, node_id), full = next(iter(places.items()))
+    return make_refnode(app.builder, node["refdoc"], docname, node_id, contnode, full)
+
+
+def _is_foreign(target: str) -> bool:
+    return any(re.fullmatch(pattern, target) for _, pattern in nitpick_ignore_regex)
+
+
+def _drop_type_docstrings(app, what, name, obj, options, lines):
+    # a module constant (a dict of presets, a table of envs) has no docstring of its own:
+    # autodoc would show its type's (dict's) instead
+    if what in ("data", "attribute") and not isinstance(obj, type) and lines:
+        own = type(obj).__doc__ or ""
+        if "\n".join(lines).strip() and "\n".join(lines).split() == own.split():
+            lines[:] = []
+
+
+def _link_included_reports(app, relative_path, parent_docname, content):
+    # RESULTS.md links the grid's full report by its path in the repository; on the site that
+    # report is its own page
+    content[0] = content[0].replace("](results/base/RESULTS.md", "](docs/results_report.md")
+
+
+def setup(app):
+    app.connect("include-read", _link_included_reports)
+    app.connect("missing-reference", _resolve_reexport)
+    app.connect("autodoc-process-docstring", _drop_type_docstrings, priority=100)
