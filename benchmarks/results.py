@@ -72,6 +72,9 @@ CANDIDATES = {
 }
 CANDIDATE_RUNS = tuple(CANDIDATES)
 DEV_SETTINGS = ("walker2d-expert", "hopper-medium", "halfcheetah-expert")
+RECIPE = None
+"""The candidate chosen on DEV_SETTINGS (a CANDIDATES key), fixed once chosen: the report checks it
+against the rule, the confirmation grid runs it on all nine settings."""
 """The three settings the random-rate recipe is chosen on (named before any candidate ran); the
 other six test the choice."""
 # run -> [(agent name, checkpoint file)]
@@ -404,37 +407,89 @@ def _seeds(agg, setting, agent) -> int:
     return max((r["seeds"] for r in agg if r["env"] == setting and r["agent"] == agent), default=0)
 
 
-def schedule_verdict(agg, settings, min_seeds=3):
-    """The rule for the 0-to-rate schedule becoming the default: does it beat the constant rate on the mean
-    over test rates on at least 6 of 9 settings without losing claim 1 where the constant rate
-    has it? Returns (lines of the section, decision True / False / None while settings or
-    seeds, fewer than ``min_seeds`` per agent, are missing)."""
-    lines = ["| setting | DeFog (constant) mean | schedule mean | schedule better | claim 1 constant | claim 1 schedule | seeds (constant / schedule) |",
+def default_verdict(agg, settings, agent=None, label="the schedule", min_seeds=3):
+    """The rule for a train-time process becoming the presets' default (``agent``, default the
+    0-to-rate schedule): does it beat the constant rate on the mean over test rates on at least 6
+    of 9 settings without losing claim 1 where the constant rate has it? Returns (lines of the
+    section, decision True / False / None while settings or seeds, fewer than ``min_seeds`` per
+    agent, are missing)."""
+    agent = agent or SCHEDULE
+    lines = [f"| setting | DeFog (constant) mean | {label} mean | {label} better | claim 1 constant | "
+             f"claim 1 {label} | seeds (constant / {label}) |",
              "|---|---|---|---|---|---|---|"]
     wins, lost, complete, thin = 0, [], 0, 0
     cell = lambda ok: "PASS" if ok else "FAIL" if ok is not None else "n/a"  # noqa: E731
     for s in settings:
-        a, b = _mean_over_rates(agg, s, "DeFog"), _mean_over_rates(agg, s, SCHEDULE)
+        a, b = _mean_over_rates(agg, s, "DeFog"), _mean_over_rates(agg, s, agent)
         if a is None or b is None:
             continue
         complete += 1
-        c_const, c_sched = claims(agg, s)[0][1], claims(agg, s, SCHEDULE)[0][1]
+        c_const, c_new = claims(agg, s)[0][1], claims(agg, s, agent)[0][1]
         wins += b > a
-        if c_const and c_sched is False:
+        if c_const and c_new is False:
             lost.append(s)
-        n_const, n_sched = _seeds(agg, s, "DeFog"), _seeds(agg, s, SCHEDULE)
-        thin += min(n_const, n_sched) < min_seeds
-        lines.append(f"| {s} | {a:.1f} | {b:.1f} | {'yes' if b > a else 'no'} | {cell(c_const)} | {cell(c_sched)} | "
-                     f"{n_const} / {n_sched} |")
+        n_const, n_new = _seeds(agg, s, "DeFog"), _seeds(agg, s, agent)
+        thin += min(n_const, n_new) < min_seeds
+        lines.append(f"| {s} | {a:.1f} | {b:.1f} | {'yes' if b > a else 'no'} | {cell(c_const)} | {cell(c_new)} | "
+                     f"{n_const} / {n_new} |")
     decision = None if complete < len(settings) or thin else (wins >= 6 and not lost)
-    verdict = (f"The schedule beats the constant rate on {wins} of {complete} settings with both agents"
-               + (f" and loses claim 1 on {', '.join(lost)}" if lost else ", losing claim 1 nowhere")
+    verdict = (f"{label[:1].upper() + label[1:]} beats the constant rate on {wins} of {complete} settings with both "
+               f"agents" + (f" and loses claim 1 on {', '.join(lost)}" if lost else ", losing claim 1 nowhere")
                + ". Rule: at least 6 of 9 and no claim 1 lost. ")
     verdict += (f"Not decided yet: {len(settings) - complete} of {len(settings)} settings missing, "
                 f"{thin} with fewer than {min_seeds} seeds." if decision is None
-                else "Decision: the schedule becomes the base presets' default." if decision
+                else f"Decision: {label} becomes the base presets' default." if decision
                 else "Decision: the constant rate stays the default.")
     return lines + ["", verdict], decision
+
+
+def schedule_verdict(agg, settings, min_seeds=3):
+    """:func:`default_verdict` of the 0-to-rate schedule."""
+    return default_verdict(agg, settings, SCHEDULE, "the schedule", min_seeds)
+
+
+def choose_recipe(agg, dev=DEV_SETTINGS, min_seeds=2):
+    """The random-rate candidates on the development settings: (lines of the section, the chosen
+    run or None while runs are missing). The choice: the highest mean over test rates averaged
+    over ``dev`` among the candidates that lose claim 1 on no development setting where the
+    constant rate holds it."""
+    head = " | ".join(f"{s} mean (drop 0 / 0.8)" for s in dev)
+    lines = [f"| candidate | {head} | development mean | claim 1 lost on | seeds |",
+             "|---|" + "---|" * (len(dev) + 3)]
+
+    def row(agent):
+        cells, means, seeds = [], [], []
+        for s in dev:
+            mean = _mean_over_rates(agg, s, agent)
+            by = {round(r["drop_rate"], 3): r["normalized_mean"] for r in agg if r["env"] == s and r["agent"] == agent}
+            cells.append("-" if mean is None else f"{mean:.1f} ({by.get(0.0, float('nan')):.1f} / "
+                                                  f"{by.get(0.8, float('nan')):.1f})")
+            means.append(mean)
+            seeds.append(_seeds(agg, s, agent))
+        return cells, means, seeds
+
+    c_cells, c_means, c_seeds = row("DeFog")
+    lines.append("| DeFog (constant rate, the paper's) | " + " | ".join(c_cells) + " | "
+                 + (f"{sum(c_means) / len(c_means):.1f}" if None not in c_means else "-") + " | - | "
+                 + "/".join(map(str, c_seeds)) + " |")
+    best, best_mean, complete = None, None, True
+    for run, (agent, _) in CANDIDATES.items():
+        cells, means, seeds = row(agent)
+        if None in means or min(seeds) < min_seeds:
+            complete = False
+        lost = [s for s in dev if claims(agg, s)[0][1] and claims(agg, s, agent, f"{agent} (main)")[0][1] is False]
+        dev_mean = None if None in means else sum(means) / len(means)
+        lines.append(f"| {agent} | " + " | ".join(cells) + " | " + ("-" if dev_mean is None else f"{dev_mean:.1f}")
+                     + f" | {', '.join(lost) or 'none'} | " + "/".join(map(str, seeds)) + " |")
+        if dev_mean is not None and not lost and (best_mean is None or dev_mean > best_mean):
+            best, best_mean = run, dev_mean
+    if not complete:
+        return lines + ["", f"Not chosen yet: candidates with fewer than {min_seeds} seeds on a development setting."], None
+    choice = (f"Choice: **{CANDIDATES[best][0]}** ({best}), the highest development mean ({best_mean:.1f}) of the "
+              "candidates that keep claim 1." if best else "No candidate keeps claim 1: the constant rate stays.")
+    if RECIPE is not None and RECIPE != best:
+        choice += f" (RECIPE in benchmarks/results.py says {RECIPE}: the recorded choice and the rule disagree.)"
+    return lines + ["", choice], best
 
 
 def _table(agg, setting, agents):
@@ -545,8 +600,12 @@ def write_report(out: Path, budget: str, command: str, roots=None) -> Path:
     settings = [f"{e}-{lv}" for e in ENVS for lv in LEVELS]
     present = [s for s in settings if any(r["env"] == s for r in agg)]
     present += sorted({r["env"] for r in agg} - set(settings))
-    main_rows = [r for r in agg if r["agent"] in MAIN_AGENTS]
-    grid = plot_drop_grid(main_rows, out / "results_grid.png", panels=settings, agents=list(MAIN_AGENTS),
+    recipe = CANDIDATES[RECIPE][0] if RECIPE is not None else None
+    variants = dict(VARIANTS, **({recipe: f"{recipe} (main)"} if recipe else {}))
+    main_agents = list(MAIN_AGENTS[:3]) + ([recipe] if recipe else []) + list(MAIN_AGENTS[3:])
+    table_agents = list(TABLE_AGENTS[:4]) + ([recipe, variants[recipe]] if recipe else []) + list(TABLE_AGENTS[4:])
+    main_rows = [r for r in agg if r["agent"] in main_agents]
+    grid = plot_drop_grid(main_rows, out / "results_grid.png", panels=settings, agents=main_agents,
                           title=f"return versus test drop rate ({budget} budget, mean ± s.e. over seeds)")
     lines = [
         f"# Results: return versus test drop rate, nine MuJoCo datasets (`{budget}` preset)",
@@ -561,27 +620,43 @@ def write_report(out: Path, budget: str, command: str, roots=None) -> Path:
         "1: DeFog at drop 0 within 10% of DT at 0 (or above). 2: DeFog keeps >= 70% of its drop-0 score",
         "at 0.8 while DT keeps <= 40%. 3: finetuning does not hurt on average and helps at >= 0.7.",
         "",
-        "Each claim for the paper's constant train rate (DeFog) and for the 0-to-rate schedule",
-        f"({SCHEDULE}), side by side.",
+        "Each claim for the paper's constant train rate (DeFog), for the 0-to-rate schedule",
+        f"({SCHEDULE})" + (f" and for the random-rate recipe ({recipe})" if recipe else "") + ", side by side.",
         "",
-        "| setting | claim 1 | claim 2 | claim 3 | schedule: claim 1 | schedule: claim 2 | schedule: claim 3 |",
-        "|---|---|---|---|---|---|---|",
+        "| setting | " + " | ".join(("" if v == "DeFog" else ("schedule" if v == SCHEDULE else "recipe") + ": ")
+                                    + f"claim {c}" for v in variants for c in (1, 2, 3)) + " |",
+        "|---|" + "---|" * (3 * len(variants)),
     ]
     for s in present:
         cells = [("PASS" if ok else "FAIL" if ok is not None else "n/a") + f" ({d})"
-                 for defog in VARIANTS for _, ok, d in claims(agg, s, defog)]
+                 for defog, main in variants.items() for _, ok, d in claims(agg, s, defog, main)]
         lines.append(f"| {s} | " + " | ".join(cells) + " |")
     lines.append("")
+    everywhere = settings + [s for s in present if s not in settings]
     if any(r["agent"] == SCHEDULE for r in agg):
-        verdict, _ = schedule_verdict(agg, settings + [s for s in present if s not in settings])
+        verdict, _ = schedule_verdict(agg, everywhere)
         lines += ["## The 0-to-rate schedule against the constant rate (mean over test rates)", ""] + verdict + [""]
-    means, full = _means_table(agg, present, list(TABLE_AGENTS))
+    candidate_agents = {a for name, _ in CANDIDATES.values() for a in (name, f"{name} (main)")}
+    if any(r["agent"] in candidate_agents for r in agg):
+        section, _ = choose_recipe(agg)
+        lines += ["## The random-rate recipe: candidates on the development settings", "",
+                  f"Development settings, named before any candidate ran: {', '.join(DEV_SETTINGS)}; the other "
+                  "six test the choice. Mean over test rates (drop 0 / drop 0.8 in brackets); claim 1 lost: a "
+                  "development setting where the constant rate holds claim 1 and the candidate does not.", ""]
+        lines += section + [""]
+    if recipe and any(r["agent"] == recipe for r in agg):
+        verdict, _ = default_verdict(agg, everywhere, recipe, "the random-rate recipe")
+        test = [s for s in everywhere if s not in DEV_SETTINGS]
+        lines += ["## The random-rate recipe against the constant rate (mean over test rates)", "",
+                  f"Chosen on {', '.join(DEV_SETTINGS)}; tested on {', '.join(test)}.", ""] + verdict + [""]
+    means, full = _means_table(agg, present, table_agents)
     lines += ["## Mean over the test rates, every setting", "",
               f"Each agent's mean over the test rates (the **mean** column of the tables below); "
               f"a cell with fewer than {full} seeds says how many.", ""] + means + [""]
     for s in present:
-        lines += [f"## {s}", ""] + _table(agg, s, list(TABLE_AGENTS)) + [""]
-    extra = sorted({r["agent"] for r in agg} - set(MAIN_AGENTS) - set(VARIANTS.values()))
+        lines += [f"## {s}", ""] + _table(agg, s, table_agents + sorted(
+            {r["agent"] for r in agg if r["env"] == s and r["agent"] in candidate_agents} - set(table_agents))) + [""]
+    extra = sorted({r["agent"] for r in agg} - set(MAIN_AGENTS) - set(VARIANTS.values()) - candidate_agents)
     ablation_settings = [s for s in present if any(r["env"] == s and r["agent"] in extra for r in agg)]
     for s in ablation_settings:
         ab_agents = [a for pair in VARIANTS.items() for a in pair] + extra

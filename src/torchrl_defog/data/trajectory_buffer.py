@@ -14,7 +14,7 @@ buffer, so its generator, counters and mask are one state across content changes
 """
 from __future__ import annotations
 
-from typing import List, Optional, Sequence
+from typing import List, Optional
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -82,11 +82,30 @@ class TrajectoryReplayBuffer:
             :class:`~torchrl_defog.data.FrameDropSampler` (``drop_rate`` 0: no train-time dropping,
             the ODT baseline). Trajectories are drawn in proportion to their length, as ODT does.
 
-    ``extend(trajectories)`` relabels each one's return-to-go from its rewards (hindsight), gives
-    it a fresh ``"episode"`` id, evicts the oldest beyond ``capacity`` and asks the sampler for a
-    new drop mask over the new contents. ``sample()`` is the TorchRL buffer's. ``state_dict()``
-    holds the contents as tensors (plain data, for ``weights_only`` checkpoints); the sampler's
-    own state is ``buffer.sampler.state_dict()`` (the trainer saves it as ``_sampler``).
+        transform (callable, optional): a replay-buffer transform run on every sample (as
+            TorchRL buffers' ``transform=``; e.g. a ``RenameTransform`` to the ``*_cat`` names).
+        true_observation_key (NestedKey, optional): where a collector batch carries the true
+            frames (e.g. copied before ``FrameDropTransform`` with
+            ``RenameTransform(create_copy=True)``); they are stored as ``"observation"``.
+        reward_scale_tolerance (float, optional): how far (a factor) the mean absolute step
+            reward of later trajectories may be from the first ones' (the data the buffer was
+            seeded with) before they are refused (``RewardScaling(0.001)`` is a factor 1000; a
+            policy standing still earns less than an expert, so the bound is wide). ``None``
+            turns the check off. Defaults to 100.
+
+    ``extend(trajectories)`` takes a list of whole trajectories, or a TensorDict as a collector
+    gives it (``[B, T]`` or flat ``[N]``, TorchRL's ``ReplayBufferTrainer`` hands either), split
+    into trajectories at ``("collector", "traj_ids")`` changes (else at done flags; a piece the
+    batch cuts enters as truncated). It relabels each one's return-to-go from its rewards
+    (hindsight), gives it a fresh ``"episode"`` id, evicts the oldest beyond ``capacity`` and asks
+    the sampler for a new drop mask over the new contents. The buffer stores true frames by
+    design (the robot's own log: only the link drops frames): a batch whose ``frame_dropped``
+    says it holds dropped frames, with no ``true_observation_key`` entry, is refused. It also
+    refuses, in one line, trajectories whose reward scale differs from the first ones' (an env
+    with ``RewardScaling`` beside raw offline data): the scale is recorded with the contents.
+    ``sample()`` is the TorchRL buffer's. ``state_dict()`` holds the contents as tensors (plain
+    data, for ``weights_only`` checkpoints); the sampler's own state is
+    ``buffer.sampler.state_dict()`` (the trainer saves it as ``_sampler``).
 
     Examples:
         >>> import torch
@@ -115,6 +134,9 @@ class TrajectoryReplayBuffer:
         length_weighted: bool = True,
         seed: Optional[int] = None,
         device=None,
+        transform=None,
+        true_observation_key=None,
+        reward_scale_tolerance: Optional[float] = 100.0,
     ):
         if isinstance(capacity, bool) or int(capacity) < 1:
             raise ValueError(f"capacity (trajectories) must be >= 1, got {capacity!r}")
@@ -129,6 +151,13 @@ class TrajectoryReplayBuffer:
         self._next_id = 0
         self._rb: Optional[TensorDictReplayBuffer] = None
         self._template: Optional[TensorDictBase] = None
+        self.transform = transform
+        self.true_observation_key = true_observation_key
+        if reward_scale_tolerance is not None and not float(reward_scale_tolerance) > 1.0:
+            raise ValueError(f"reward_scale_tolerance must be a factor > 1 or None, got {reward_scale_tolerance!r}")
+        self.reward_scale_tolerance = None if reward_scale_tolerance is None else float(reward_scale_tolerance)
+        #: mean absolute step reward of the first trajectories (the data the buffer was seeded with)
+        self.reward_scale: Optional[float] = None
 
     # -- contents ---------------------------------------------------------------------------
     @property
@@ -185,8 +214,12 @@ class TrajectoryReplayBuffer:
             self._template = out[:1].clone()
         return out
 
-    def extend(self, trajectories: Sequence[TensorDictBase]) -> int:
-        """Append whole trajectories (hindsight-relabelled); returns how many old ones left."""
+    def extend(self, trajectories) -> int:
+        """Append whole trajectories (hindsight-relabelled); returns how many old ones left.
+        ``trajectories``: a sequence of trajectories, or one TensorDict as a collector gives it."""
+        if isinstance(trajectories, TensorDictBase):
+            trajectories = self._from_batch(trajectories)
+        self._check_reward_scale(trajectories)
         new = [self._normalise(t) for t in trajectories]
         if not new:
             return 0
@@ -198,33 +231,112 @@ class TrajectoryReplayBuffer:
         self.sampler.request_redraw()  # one mask over the new contents
         return evicted
 
+    def _from_batch(self, batch: TensorDictBase) -> List[TensorDictBase]:
+        """A collector's batch (``[B, T]`` or ``[N]``) as whole trajectories of true frames."""
+        if batch.ndim == 2:  # [B, T]: each row on its own, padded steps (collector mask) left out
+            mask = batch.get(("collector", "mask"), None)
+            rows = [batch[i] if mask is None else batch[i][mask[i]] for i in range(batch.shape[0])]
+            return [t for row in rows for t in self._from_batch(row)]
+        if batch.ndim != 1:
+            raise ValueError(f"a collector batch must be [B, T] or [N], got batch size {tuple(batch.shape)}")
+        if batch.numel() == 0:
+            return []
+        dropped = batch.get("frame_dropped", None)
+        if self.true_observation_key is not None:
+            true = batch.get(self.true_observation_key, None)
+            if true is None:
+                raise KeyError(f"TrajectoryReplayBuffer: the batch has no {self.true_observation_key!r} "
+                               f"(true_observation_key; keys: {sorted(map(str, batch.keys(True, True)))})")
+            batch = batch.clone(False)
+            batch.set("observation", true)
+        elif dropped is not None and bool(dropped.any()):
+            raise ValueError(
+                "TrajectoryReplayBuffer stores true frames, and this batch holds dropped (held) ones "
+                f"({int(dropped.sum())} of {dropped.numel()} steps have frame_dropped): copy the true frame before "
+                "FrameDropTransform (RenameTransform(['observation'], ['true_observation'], create_copy=True)) and "
+                "pass true_observation_key='true_observation'"
+            )
+        n = batch.shape[0]
+        ids = batch.get(("collector", "traj_ids"), None)
+        if ids is not None:
+            ids = ids.reshape(n)
+            cut = torch.ones(n, dtype=torch.bool)
+            cut[1:] = ids[1:] != ids[:-1]
+        else:
+            done = batch.get(("next", "done"), torch.zeros(n, 1, dtype=torch.bool)).reshape(n).bool()
+            cut = torch.ones(n, dtype=torch.bool)
+            cut[1:] = done[:-1]
+        starts = cut.nonzero().flatten().tolist() + [n]
+        out = []
+        for a, b in zip(starts[:-1], starts[1:]):
+            traj = batch[a:b].clone()
+            done = traj.get(("next", "done"), None)
+            if done is not None and not bool(done[-1]):  # cut by the batch: it ends truncated
+                truncated = traj.get(("next", "truncated"), torch.zeros_like(done)).clone()
+                truncated[-1] = True
+                traj.set(("next", "truncated"), truncated)
+                done = done.clone()
+                done[-1] = True
+                traj.set(("next", "done"), done)
+            out.append(traj)
+        return out
+
+    def _check_reward_scale(self, trajectories) -> None:
+        """Record the first trajectories' reward scale; refuse later ones far from it."""
+        rewards = [t.get(("next", "reward"), None) for t in trajectories]
+        rewards = [r.reshape(-1).double() for r in rewards if r is not None and r.numel()]
+        if not rewards:
+            return
+        steps = torch.cat(rewards)
+        scale = float(steps.abs().mean())
+        if self.reward_scale is None:
+            self.reward_scale = scale
+            return
+        ref, tol = self.reward_scale, self.reward_scale_tolerance
+        if tol is None or steps.numel() < 20:  # a few steps say little about a scale
+            return
+        if ref > 0 and scale > 0 and not (ref / tol <= scale <= ref * tol):
+            raise ValueError(
+                f"TrajectoryReplayBuffer: these trajectories' rewards are on another scale (mean |reward| "
+                f"{scale:.4g} per step, the data the buffer was seeded with {ref:.4g}, more than {tol:g}x apart): "
+                "an env transform such as RewardScaling scales them; store the env's raw rewards (or seed the "
+                "buffer with data on the same scale)"
+            )
+
     def _rebuild(self) -> None:
         data = torch.cat(self._trajs, 0)
         storage = FrameDropStorage(data, device="cpu" if self.device is None else self.device)
         self.sampler.extend(None)  # trajectory boundaries recomputed at the next sample
         self._rb = TensorDictReplayBuffer(
             storage=storage, sampler=self.sampler, writer=ImmutableDatasetWriter(), batch_size=self.batch_size,
+            transform=self.transform,
         )
         self.sampler.prepare(storage)
 
-    def sample(self) -> TensorDictBase:
+    def sample(self, batch_size: Optional[int] = None) -> TensorDictBase:
+        """``[batch_size, K]`` windows (default: the buffer's ``batch_size``)."""
         if self._rb is None:
             raise RuntimeError("the trajectory buffer is empty: extend() it first")
+        if batch_size is not None and int(batch_size) != self.batch_size:
+            raise ValueError(f"TrajectoryReplayBuffer samples batches of {self.batch_size} windows (its batch_size), "
+                             f"got batch_size={batch_size}: build it with batch_size={batch_size}")
         return self._rb.sample()
 
     # -- state ------------------------------------------------------------------------------
     def state_dict(self) -> dict:
         if not self._trajs:
-            return {"data": None, "lengths": [], "next_id": self._next_id}
+            return {"data": None, "lengths": [], "next_id": self._next_id, "reward_scale": self.reward_scale}
         data = torch.cat(self._trajs, 0)
         return {
             "data": data.to_dict(),
             "lengths": [int(t.shape[0]) for t in self._trajs],
             "next_id": self._next_id,
+            "reward_scale": self.reward_scale,
         }
 
     def load_state_dict(self, state: dict) -> None:
         self._next_id = int(state["next_id"])
+        self.reward_scale = state.get("reward_scale")  # None in checkpoints written before it was kept
         if state["data"] is None:
             self._trajs, self._rb = [], None
             return

@@ -26,6 +26,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--random-rate", action="append", default=[], metavar="LOW,HIGH",
                    help="add a condition whose drop rate is drawn per episode from U[LOW, HIGH] (a link whose "
                         "rate is unknown); repeat for several ranges")
+    p.add_argument("--exploration-type", default="deterministic",
+                   choices=("deterministic", "random", "mode", "mean", "median"),
+                   help="how a stochastic policy acts (TorchRL's set_exploration_type; default deterministic)")
     p.add_argument("--env", default=None, help="evaluate on this env (default: the checkpoint's)")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--max-steps", type=int, default=1000)
@@ -154,7 +157,8 @@ def reference_scores(agent, env: str, *, download: bool = False):
 
 
 def evaluate_checkpoints(specs, *, drop_rates, episodes, max_steps, seed, target_return, out, progress=True,
-                         markov=None, env=None, workers=None, device="cpu", download=False, random_rates=()):
+                         markov=None, env=None, workers=None, device="cpu", download=False, random_rates=(),
+                         exploration_type="deterministic"):
     from ..agents import load_agent
     from .plot import plot_drop_curves
     from .sweep import evaluate_drop_rates
@@ -180,7 +184,7 @@ def evaluate_checkpoints(specs, *, drop_rates, episodes, max_steps, seed, target
         sweep = evaluate_drop_rates(
             agent.inference, agent_env, drop_rates=conds, episodes=episodes, seed=seed,
             target_return=target_return or agent.cfg.target_return, max_steps=max_steps,
-            agent=agent.name, progress=progress, workers=workers, reference=ref,
+            agent=agent.name, progress=progress, workers=workers, reference=ref, exploration_type=exploration_type,
         )
         sweep.train_process = agent.train_process
         stem = agent.name.replace("/", "_")
@@ -202,7 +206,7 @@ def run(args: argparse.Namespace) -> int:
             seed=args.seed, target_return=args.target_return, out=args.out,
             progress=not args.no_progress, markov=None if args.markov is None else float(args.markov),
             env=args.env, workers=args.workers, device=args.device, download=args.download,
-            random_rates=parse_random_rates(args.random_rate),
+            random_rates=parse_random_rates(args.random_rate), exploration_type=args.exploration_type,
         )
     except (ValueError, FileNotFoundError, DownloadError) as err:
         print(f"defog eval: error: {err}", file=sys.stderr)

@@ -247,6 +247,7 @@ def evaluate_drop_rates(
     workers: Optional[int] = None,
     device=None,
     reference: Optional[ReferenceScores] = None,
+    exploration_type="deterministic",
 ) -> DropRateSweep:
     """Evaluate ``policy`` at every test drop rate, ``episodes`` episodes each.
 
@@ -272,6 +273,10 @@ def evaluate_drop_rates(
             none); each step copies the env's data there and the actions back, once.
         reference: the reference returns of the normalised scores (e.g. the dataset's; default:
             the env's built-in ones, :meth:`ReferenceScores.builtin`); recorded in the sweep.
+        exploration_type: how a stochastic policy acts, as TorchRL's
+            ``set_exploration_type`` takes it (``"deterministic"``, the default, as TorchRL's sota
+            evaluations do: the distribution's deterministic action; ``"random"`` samples;
+            ``None`` leaves each policy's own default interaction type).
 
     Returns:
         a :class:`DropRateSweep` with raw and normalised returns (NaN without reference returns).
@@ -323,11 +328,12 @@ def evaluate_drop_rates(
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers!r}")
     results = {}
-    for group in groups:
-        results.update(_run_group(
-            policy, spec.env_id, group, processes, seed, target_return, max_steps, bar, env_factory,
-            workers=workers, device=device,
-        ))
+    with _exploration(exploration_type):
+        for group in groups:
+            results.update(_run_group(
+                policy, spec.env_id, group, processes, seed, target_return, max_steps, bar, env_factory,
+                workers=workers, device=device,
+            ))
     if bar is not None:
         bar.close()
     for ci, e in jobs:
@@ -350,6 +356,23 @@ def default_workers() -> int:
     torch threads, a second env process only competes with it: Hopper 13.4 s vs 13.5 s,
     HalfCheetah 13.0 s vs 14.5 s). Pass ``workers=N`` on machines with more cores."""
     return 1
+
+
+def _exploration(exploration_type):
+    """The ``set_exploration_type`` context of ``exploration_type`` (a name or an
+    ``ExplorationType``; ``None``: no context)."""
+    import contextlib
+
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    if exploration_type is None:
+        return contextlib.nullcontext()
+    if isinstance(exploration_type, str):
+        names = {e.name.lower(): e for e in ExplorationType}
+        if exploration_type.lower() not in names:
+            raise ValueError(f"exploration_type must be one of {sorted(names)} or None, got {exploration_type!r}")
+        exploration_type = names[exploration_type.lower()]
+    return set_exploration_type(exploration_type)
 
 
 def _run_group(policy, env_id, group, processes, seed, target_return, max_steps, bar, env_factory=None,

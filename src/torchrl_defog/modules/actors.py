@@ -300,6 +300,7 @@ def make_defog_policy(
     out_action_key: NestedKey = "action",
     safe: bool = False,
     distribution_kwargs: Mapping | None = None,
+    allow_missing_drop_span: bool = False,
 ) -> ProbabilisticActor:
     """Wraps a DeFog actor into the :class:`~torchrl.modules.ProbabilisticActor` TorchRL's sota
     dt / odt scripts build (``TanhDelta`` on ``"param"`` / ``TanhNormal`` on ``"loc"``, ``"scale"``).
@@ -313,9 +314,16 @@ def make_defog_policy(
     pass its stacked names (``observation_key="observation_cat"``, ``action_key="action_cat"``,
     ``return_to_go_key="return_to_go_cat"``, ``drop_span_key="drop_span_cat"``).
 
+    A policy with a ``drop_span_key`` refuses an input without that entry (a ``KeyError`` in one
+    line naming the key and what usually provides it): a DeFog model fed no spans would act as a
+    vanilla DT without a word. ``allow_missing_drop_span=True`` asks for that explicitly (an input
+    without spans gets no drop-span embedding); ``drop_span_key=None`` builds a span-free policy.
+
     Keyword Args:
         safe (bool): ``ProbabilisticActor``'s ``safe``: project the action onto
             ``action_spec``. Defaults to ``False``.
+        allow_missing_drop_span (bool): act on inputs without the drop-span entry (no drop-span
+            embedding for them) instead of refusing them. Defaults to ``False``.
         distribution_kwargs (dict, optional): entries that update the distribution's keywords,
             as ``ProbabilisticActor``'s ``distribution_kwargs`` (the defaults: ``TanhNormal``
             ``low=-1, high=1, tanh_loc=False, upscale=5``; ``TanhDelta`` the bounds of
@@ -371,6 +379,8 @@ def make_defog_policy(
         raise TypeError(f"make_defog_policy knows no distribution for {type(net).__name__}.")
     dist_kwargs.update(_distribution_overrides(dist_class, distribution_kwargs))
     module = TensorDictModule(net, in_keys=in_keys, out_keys=params + aux)
+    if drop_span_key is not None and not allow_missing_drop_span:
+        module.register_forward_pre_hook(RequireDropSpan(drop_span_key))
     return ProbabilisticActor(
         module,
         in_keys=params,
@@ -382,6 +392,43 @@ def make_defog_policy(
         cache_dist=False,
         return_log_prob=False,
     )
+
+
+class RequireDropSpan:
+    """Forward pre-hook of a DeFog policy's module: refuses an input without the drop-span entry.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_defog.modules import DeFogActor, make_defog_policy
+        >>> cfg = DeFogActor.default_config()
+        >>> cfg.n_embd, cfg.n_layer, cfg.n_head, cfg.n_inner = 16, 1, 1, 32
+        >>> policy = make_defog_policy(DeFogActor(4, 2, cfg), drop_span_key="drop_span_cat")
+        >>> td = TensorDict({"observation": torch.zeros(1, 3, 4), "action": torch.zeros(1, 3, 2),
+        ...                  "return_to_go": torch.zeros(1, 3, 1)}, [1, 3])
+        >>> try:
+        ...     policy(td)
+        ... except KeyError as err:
+        ...     print(err.args[0][:66])
+        DeFog policy: its input has no drop-span entry 'drop_span_cat' (in
+    """
+
+    def __init__(self, key: NestedKey):
+        self.key = key
+
+    def __call__(self, module, args, kwargs=None):
+        td = args[0] if args else (kwargs or {}).get("tensordict")
+        if td is None or self.key in td.keys(include_nested=True):
+            return None
+        keys = sorted(str(k) for k in td.keys(include_nested=True, leaves_only=True))
+        raise KeyError(
+            f"DeFog policy: its input has no drop-span entry {self.key!r} (input keys: {keys[:12]}"
+            f"{' ...' if len(keys) > 12 else ''}); an env provides it with FrameDropTransform (TorchRL's DT "
+            "layout stacks it into '*_cat' with UnsqueezeTransform + CatFrames), a replay buffer with "
+            "make_defog_buffer (renamed by its RenameTransform); make_defog_policy(..., "
+            "allow_missing_drop_span=True) acts without it (no drop-span embedding), drop_span_key=None builds a "
+            "span-free policy"
+        )
 
 
 def _distribution_overrides(dist_class: type, distribution_kwargs: Mapping | None) -> dict:

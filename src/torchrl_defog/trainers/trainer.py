@@ -400,7 +400,8 @@ class OfflineTrainer:
             "optimizer": self.optimizer.state_dict(),
             "scheduler": None if self.scheduler is None else self.scheduler.state_dict(),
             "sampler": sampler.state_dict() if sampler is not None and hasattr(sampler, "state_dict") else None,
-            "hooks": [h.state_dict() if hasattr(h, "state_dict") else None for h in self._hooks],
+            # a hook without state is None (TorchRL's hooks give {}; checkpoints stay as they were)
+            "hooks": [(h.state_dict() or None) if hasattr(h, "state_dict") else None for h in self._hooks],
             "rng": {"torch": torch.get_rng_state()},
         }
 
