@@ -14,6 +14,16 @@ Stages, in the order they fire within one step:
 ``post_optim``    ``op(trainer)`` after the optimiser step
 ``post_step``     ``op(trainer, logs)`` at the end of a step (logging, eval, checkpoints)
 ``end``           ``op(trainer)`` once, when training ends or is interrupted
+
+TorchRL's own hooks (``LogScalar``, ``LRSchedulerHook``, ``EarlyStopping``, any
+``TrainerHookBase``) register here too, at TorchRL's stage names and call signatures
+(:data:`TORCHRL_STAGES`): an offline step is one collected batch of one optimisation step, so
+``pre_optim_steps`` / ``post_steps`` fire around every step, ``process_optim_batch`` ops take and
+return the sampled batch, a ``post_optim`` op that takes no argument is TorchRL's (one that takes
+the trainer is this loop's), the ``*_log`` ops' dicts go to :attr:`logger` and ``_log_dict``
+(where ``EarlyStopping`` reads its metric); ``register_module`` components are checkpointed with
+the trainer; ``_optim_count`` and ``collected_frames`` count steps; ``request_stop`` ends the
+run at the end of the step.
 """
 from __future__ import annotations
 
@@ -27,6 +37,21 @@ from tensordict import TensorDictBase
 __all__ = ["OfflineTrainer", "StepLogs", "make_optimizer", "warmup_schedule", "sum_losses"]
 
 STAGES = ("pre_step", "batch_process", "post_loss", "post_optim", "post_step", "end")
+#: TorchRL ``Trainer`` stages this loop fires with TorchRL's signatures (``post_optim``: ops that
+#: take no argument)
+TORCHRL_STAGES = ("setup", "pre_optim_steps", "process_optim_batch", "post_optim", "post_optim_log",
+                  "post_steps", "pre_steps_log", "post_steps_log", "post_optim_complete_log", "shutdown")
+
+
+def _takes_no_argument(op: Callable) -> bool:
+    """Whether ``op`` can be called with no argument (TorchRL's ``post_optim`` signature)."""
+    import inspect
+
+    try:
+        params = inspect.signature(op).parameters.values()
+    except (TypeError, ValueError):
+        return False
+    return all(p.default is not p.empty or p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD) for p in params)
 
 
 def sum_losses(loss_td: TensorDictBase) -> torch.Tensor:
@@ -226,8 +251,15 @@ class OfflineTrainer:
         self.stage = "main"
         self.interrupted = False
         self._ops: Dict[str, List] = {s: [] for s in STAGES}
+        self._torchrl_ops: Dict[str, List] = {s: [] for s in TORCHRL_STAGES}
         self._hooks: List = []  # objects with state_dict / load_state_dict / on_load
+        self._modules: Dict[str, object] = {}  # TorchRL's register_module components
         self._last_logs: Dict = {}
+        self._batch = None  # the step's batch, for TorchRL's per-batch *_log ops
+        self.logger = None  # a TorchRL logger for the TorchRL hooks' *_log ops
+        self._log_dict: Dict[str, list] = {}
+        self._stop_training = False
+        self._stop_reason: Optional[str] = None
 
     @property
     def last_logs(self) -> Dict[str, float]:
@@ -241,9 +273,51 @@ class OfflineTrainer:
 
     # -- hooks ----------------------------------------------------------------------------
     def register_op(self, stage: str, op: Callable) -> None:
-        if stage not in self._ops:
-            raise ValueError(f"unknown stage {stage!r}; stages: {STAGES}")
-        self._ops[stage].append(op)
+        """Register ``op`` at ``stage``: one of :data:`STAGES` (``op(trainer, ...)``), or of
+        :data:`TORCHRL_STAGES` with TorchRL's signature (see the module's docstring)."""
+        if stage == "post_optim" and _takes_no_argument(op):
+            self._torchrl_ops[stage].append(op)
+        elif stage in self._ops:
+            self._ops[stage].append(op)
+        elif stage in self._torchrl_ops:
+            self._torchrl_ops[stage].append(op)
+        else:
+            raise ValueError(f"unknown stage {stage!r}; stages: {STAGES}, and TorchRL's {TORCHRL_STAGES}")
+
+    def register_module(self, name: str, module) -> None:
+        """TorchRL's ``Trainer.register_module``: ``module``'s state is checkpointed with the trainer."""
+        if name in self._modules:
+            raise RuntimeError(f"{name} is already registered, choose a different name.")
+        self._modules[name] = module
+
+    # -- the TorchRL side: logging, stopping, counters ------------------------------------
+    @property
+    def _optim_count(self) -> int:
+        return self.step
+
+    @property
+    def collected_frames(self) -> int:
+        """Offline, a step is a collected batch: the steps done (TorchRL hooks count frames)."""
+        return self.step
+
+    def request_stop(self, reason: Optional[str] = None) -> None:
+        """End training after the current step (TorchRL's ``Trainer.request_stop``)."""
+        self._stop_training = True
+        self._stop_reason = reason
+
+    def _log(self, log_pbar: bool = False, **kwargs) -> None:
+        """What TorchRL's ``*_log`` ops return: kept in ``_log_dict``, sent to :attr:`logger`."""
+        for key, value in kwargs.items():
+            value = float(value.item() if hasattr(value, "item") else value)
+            self._log_dict.setdefault(key, []).append(value)
+            if self.logger is not None:
+                self.logger.log_scalar(key, value, step=self.step)
+
+    def _fire_torchrl(self, stage: str, *args):
+        for op in self._torchrl_ops[stage]:
+            out = op(*args)
+            if stage.endswith("_log") and isinstance(out, dict):
+                self._log(**{k: v for k, v in out.items() if k != "log_pbar"})
 
     def register_hook(self, hook) -> None:
         """Register a hook object: ``hook.register(trainer)`` registers its ops."""
@@ -257,9 +331,15 @@ class OfflineTrainer:
     # -- one step -------------------------------------------------------------------------
     def optim_step(self) -> StepLogs:
         self._fire("pre_step", self)
+        self._fire_torchrl("pre_optim_steps")
         batch = self.replay_buffer.sample()
         for op in self._ops["batch_process"]:
             batch = op(batch)
+        for op in self._torchrl_ops["process_optim_batch"]:
+            out = op(batch)
+            if isinstance(out, TensorDictBase):
+                batch = out
+        self._batch = batch
         if self.device is not None and batch.device != self.device:
             batch = batch.to(self.device, non_blocking=True)
         self.loss_module.train()
@@ -280,6 +360,8 @@ class OfflineTrainer:
         logs["lr"] = self.optimizer.param_groups[0]["lr"]
         self.step += 1
         self._fire("post_optim", self)
+        self._fire_torchrl("post_optim")
+        self._fire_torchrl("post_optim_log", batch)
         return logs
 
     def _loss(self, batch):
@@ -366,13 +448,17 @@ class OfflineTrainer:
         t0, s0 = time.perf_counter(), self.step
         show_every = max(10, self.check_every)
         self._compile_modules()
+        self._fire_torchrl("setup")
         try:
-            while self.step < self.total_steps:
+            while self.step < self.total_steps and not self._stop_training:
                 logs = self.optim_step()
                 dt = time.perf_counter() - t0
                 logs["steps_per_s"] = (self.step - s0) / dt if dt > 0 else math.nan
                 self._last_logs = logs
                 self._fire("post_step", self, logs)
+                if any(self._torchrl_ops[s] for s in ("post_steps", "pre_steps_log", "post_steps_log",
+                                                      "post_optim_complete_log")):
+                    self._torchrl_step_end(logs)
                 if bar is not None:
                     bar.update(1)
                     if self.step % show_every == 0 or self.step == self.total_steps:
@@ -387,7 +473,19 @@ class OfflineTrainer:
             if bar is not None:
                 bar.close()
             self._uncompile()
+            self._fire_torchrl("shutdown")
             self._fire("end", self)
+
+    def _torchrl_step_end(self, logs) -> None:
+        # one step is one collected batch: TorchRL's per-batch stages, with the step's batch
+        self._fire_torchrl("pre_steps_log", self._batch)
+        self._fire_torchrl("post_steps")
+        self._fire_torchrl("post_steps_log", self._batch)
+        if self._torchrl_ops["post_optim_complete_log"]:
+            from tensordict import TensorDict
+
+            losses = TensorDict({k: torch.as_tensor(v) for k, v in logs.items() if k.startswith("loss")}, [])
+            self._fire_torchrl("post_optim_complete_log", self.step, losses)
 
     # -- state ----------------------------------------------------------------------------
     def state_dict(self) -> dict:
@@ -403,6 +501,7 @@ class OfflineTrainer:
             # a hook without state is None (TorchRL's hooks give {}; checkpoints stay as they were)
             "hooks": [(h.state_dict() or None) if hasattr(h, "state_dict") else None for h in self._hooks],
             "rng": {"torch": torch.get_rng_state()},
+            **({"modules": {name: m.state_dict() for name, m in self._modules.items()}} if self._modules else {}),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -423,3 +522,8 @@ class OfflineTrainer:
         if state.get("sampler") is not None and sampler is not None:
             sampler.load_state_dict(state["sampler"])
         torch.set_rng_state(state["rng"]["torch"])
+        for name, mstate in state.get("modules", {}).items():
+            if name not in self._modules:
+                raise KeyError(f"the checkpoint holds the state of TorchRL component {name!r}, which this trainer "
+                               f"has not registered (registered: {sorted(self._modules)})")
+            self._modules[name].load_state_dict(mstate)
