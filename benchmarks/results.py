@@ -75,6 +75,16 @@ DEV_SETTINGS = ("walker2d-expert", "hopper-medium", "halfcheetah-expert")
 RECIPE = None
 """The candidate chosen on DEV_SETTINGS (a CANDIDATES key), fixed once chosen: the report checks it
 against the rule, the confirmation grid runs it on all nine settings."""
+# Is claim 2 a matter of budget? The chosen recipe and DT at 3x and 10x the base training steps
+# (main, freeze-trunk and warm-up steps; 1x are the grid's own runs): run -> (what, factor)
+BUDGET_RUNS = {"recipe_x3": ("recipe", 3), "recipe_x10": ("recipe", 10), "dt_x3": ("dt", 3), "dt_x10": ("dt", 10)}
+BUDGET_SETTINGS = ("hopper-medium", "walker2d-medium")
+
+
+def _budget_agent(run: str) -> str:
+    what, k = BUDGET_RUNS[run]
+    base = "DT" if what == "dt" else (CANDIDATES[RECIPE][0] if RECIPE else "the recipe")
+    return f"{base} x{k}"
 """The three settings the random-rate recipe is chosen on (named before any candidate ran); the
 other six test the choice."""
 # run -> [(agent name, checkpoint file)]
@@ -89,6 +99,7 @@ AGENTS_OF = {
     "schedule": [("DeFog 0-to-rate schedule", "final.pt"), ("DeFog 0-to-rate schedule (main)", "main.pt")],
     **{run: [(name, "final.pt"), (f"{name} (main)", "main.pt")] for run, (name, _) in CANDIDATES.items()},
 }
+AGENTS_OF.update({run: [(_budget_agent(run), "final.pt")] for run in BUDGET_RUNS})
 SCHEDULE = "DeFog 0-to-rate schedule"
 MAIN_AGENTS = ("DeFog", "DeFog (main)", SCHEDULE, "DT", "TD3+BC", "TD3+BC (masked)")
 VARIANTS = {"DeFog": "DeFog (main)", SCHEDULE: f"{SCHEDULE} (main)"}
@@ -125,7 +136,16 @@ def run_config(setting: str, seed: int, run: str, out: Path, budget: str, td3bc_
         return cfg.replace(drop_rate_start=0.0)
     if run in CANDIDATES:
         return cfg.replace(**CANDIDATES[run][1])
-    raise ValueError(f"unknown run {run!r}; known: {MAIN_RUNS + ABLATION_RUNS + CANDIDATE_RUNS}")
+    if run in BUDGET_RUNS:
+        what, k = BUDGET_RUNS[run]
+        if what == "recipe":
+            if RECIPE is None:
+                raise ValueError(f"{run}: no random-rate recipe is chosen yet (RECIPE in benchmarks/results.py)")
+            cfg = cfg.replace(**CANDIDATES[RECIPE][1])
+            return cfg.replace(steps=cfg.steps * k, finetune_steps=cfg.finetune_steps * k,
+                               warmup_steps=cfg.warmup_steps * k)
+        return _as_method(cfg, "dt").replace(steps=cfg.steps * k, warmup_steps=cfg.warmup_steps * k)
+    raise ValueError(f"unknown run {run!r}; known: {MAIN_RUNS + ABLATION_RUNS + CANDIDATE_RUNS + tuple(BUDGET_RUNS)}")
 
 
 _NOTED = set()
@@ -424,7 +444,7 @@ def default_verdict(agg, settings, agent=None, label="the schedule", min_seeds=3
         if a is None or b is None:
             continue
         complete += 1
-        c_const, c_new = claims(agg, s)[0][1], claims(agg, s, agent)[0][1]
+        c_const, c_new = claims(agg, s)[0][1], claims(agg, s, agent, VARIANTS.get(agent, f"{agent} (main)"))[0][1]
         wins += b > a
         if c_const and c_new is False:
             lost.append(s)
@@ -581,6 +601,70 @@ def cost_table(timing) -> list:
     return lines + [""]
 
 
+def _train_cpu(roots) -> dict:
+    """``{(setting, seed, agent): training CPU s}`` of the runs with a timing."""
+    out = {}
+    for rd in find_runs(roots):
+        if not (rd / "timing.json").is_file():
+            continue
+        cfg, t = json.loads((rd / "config.json").read_text()), json.loads((rd / "timing.json").read_text())
+        for agent, _ in AGENTS_OF.get(t.get("run", rd.name), []):
+            out[(_setting(cfg), int(cfg["seed"]), agent)] = t.get("train_cpu_s")
+    return out
+
+
+def budget_section(agg, roots, out: Path) -> list:
+    """Claim 2 against compute: the share of the drop-0 score kept at drop 0.8 of the recipe and DT
+    at 1x, 3x and 10x the base training steps, with each run's training CPU seconds (a table and
+    ``budget_claim2.png``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cpu = _train_cpu(roots)
+    recipe = CANDIDATES[RECIPE][0] if RECIPE else None
+    series = {"DT": [("DT", 1)] + [(_budget_agent(r), k) for r, (w, k) in BUDGET_RUNS.items() if w == "dt"]}
+    if recipe:
+        series[recipe] = [(recipe, 1)] + [(_budget_agent(r), k) for r, (w, k) in BUDGET_RUNS.items() if w == "recipe"]
+    lines = ["## Claim 2 against compute (share of the drop-0 score kept at drop 0.8)", "",
+             "| setting | agent | steps | drop 0 | drop 0.8 | kept | train CPU s per run (mean) | seeds |",
+             "|---|---|---|---|---|---|---|---|"]
+    fig, axes = plt.subplots(1, len(BUDGET_SETTINGS), figsize=(5 * len(BUDGET_SETTINGS), 3.6), squeeze=False)
+    for ax, s in zip(axes[0], BUDGET_SETTINGS):
+        for name, points in series.items():
+            xs, ys = [], []
+            for agent, k in points:
+                by = {round(r["drop_rate"], 3): r for r in agg if r["env"] == s and r["agent"] == agent}
+                if 0.0 not in by or 0.8 not in by:
+                    continue
+                d0, d8 = by[0.0]["normalized_mean"], by[0.8]["normalized_mean"]
+                secs = [v for (ss, _, a), v in cpu.items() if ss == s and a == agent and v]
+                mean_s = sum(secs) / len(secs) if secs else None
+                kept = d8 / d0 if d0 > LEARNED else float("nan")
+                lines.append(f"| {s} | {name} | x{k} | {d0:.1f} | {d8:.1f} | "
+                             + ("-" if kept != kept else f"{100 * kept:.0f}%") + " | "
+                             + ("-" if mean_s is None else f"{mean_s:.0f}") + f" | {by[0.0]['seeds']} |")
+                if mean_s is not None and kept == kept:
+                    xs.append(mean_s)
+                    ys.append(100 * kept)
+            if xs:
+                ax.plot(xs, ys, marker="o", label=name)
+        ax.axhline(70, color="grey", ls="--", lw=0.8)
+        ax.set_xscale("log")
+        ax.set_title(s)
+        ax.set_xlabel("training CPU s per run")
+        ax.set_ylabel("% of drop-0 score kept at 0.8")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    png = out / "budget_claim2.png"
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+    return lines + ["", f"![claim 2 against compute]({png.name})", "",
+                    "Claim 2 asks DeFog to keep >= 70% (dashed line) and DT <= 40%.", ""]
+
+
 def write_report(out: Path, budget: str, command: str, roots=None) -> Path:
     """RESULTS.md, summary.json and the figures in ``out``, from the runs under ``roots``
     (default: ``out``)."""
@@ -656,7 +740,8 @@ def write_report(out: Path, budget: str, command: str, roots=None) -> Path:
     for s in present:
         lines += [f"## {s}", ""] + _table(agg, s, table_agents + sorted(
             {r["agent"] for r in agg if r["env"] == s and r["agent"] in candidate_agents} - set(table_agents))) + [""]
-    extra = sorted({r["agent"] for r in agg} - set(MAIN_AGENTS) - set(VARIANTS.values()) - candidate_agents)
+    extra = sorted({r["agent"] for r in agg} - set(MAIN_AGENTS) - set(VARIANTS.values()) - candidate_agents
+                   - {a for run in BUDGET_RUNS for a, _ in AGENTS_OF[run]})
     ablation_settings = [s for s in present if any(r["env"] == s and r["agent"] in extra for r in agg)]
     for s in ablation_settings:
         ab_agents = [a for pair in VARIANTS.items() for a in pair] + extra
@@ -665,6 +750,9 @@ def write_report(out: Path, budget: str, command: str, roots=None) -> Path:
                              title=f"{s}: ablations")
         lines += [f"## Ablations on {s}", "", f"![ablations]({png.name})", ""] + _table(agg, s, ab_agents) + [""]
     timing = _timing(roots)
+    budget_agents = {a for run in BUDGET_RUNS for a, _ in AGENTS_OF[run]}
+    if any(r["agent"] in budget_agents for r in agg):
+        lines += budget_section(agg, roots, out)
     if timing:
         lines += cost_table(timing)
     path = out / "RESULTS.md"
@@ -721,7 +809,8 @@ def main(argv=None) -> int:
     p.add_argument("--envs", nargs="+", default=list(ENVS), choices=ENVS)
     p.add_argument("--levels", nargs="+", default=list(LEVELS), choices=LEVELS)
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    p.add_argument("--runs", nargs="+", default=list(MAIN_RUNS), choices=MAIN_RUNS + ABLATION_RUNS + CANDIDATE_RUNS)
+    p.add_argument("--runs", nargs="+", default=list(MAIN_RUNS),
+                   choices=MAIN_RUNS + ABLATION_RUNS + CANDIDATE_RUNS + tuple(BUDGET_RUNS))
     all_agents = [a for r in AGENTS_OF.values() for a, _ in r]
     p.add_argument("--agents", nargs="+", default=None, choices=all_agents, metavar="AGENT",
                    help=f"only these agents (instead of --runs): {', '.join(repr(a) for a in all_agents)}")

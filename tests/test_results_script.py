@@ -344,3 +344,33 @@ def test_candidate_runs_set_their_train_process(results, tmp_path):
         assert all(getattr(cfg, k) == (tuple(v) if isinstance(v, tuple) else v) for k, v in fields.items()), run
         assert cfg.drop_rate_range == (0.0, 1.0)
     assert set(results.DEV_SETTINGS) <= {f"{e}-{lv}" for e in results.ENVS for lv in results.LEVELS}
+
+
+def test_recipe_choice_and_budget_runs(results, tmp_path, monkeypatch, capsys):
+    """The development table chooses by the rule; the budget runs multiply the steps and the report
+    plots the share kept at 0.8 against the training CPU seconds."""
+    out = tmp_path / "res"
+    args = ["--envs", "hopper", "--levels", "medium", "--seeds", "0", "--out", str(out)] + TINY
+    assert results.main(args + ["--runs", "defog", "dt", "rr_both", "rr_main"]) == 0
+    from torchrl_defog.eval import aggregate_seeds
+
+    agg = aggregate_seeds(results.load_rows([out]))
+    lines, choice = results.choose_recipe(agg, dev=("hopper-medium",), min_seeds=1)
+    assert choice is None  # rr_hi and rr_window have not run: not chosen yet
+    assert any("DeFog U(0,1) both stages" in line for line in lines)
+    cfg = results.run_config("hopper-medium", 0, "dt_x3", out, "base", 30000)
+    base = results.run_config("hopper-medium", 0, "dt", out, "base", 30000)
+    assert (cfg.steps, cfg.warmup_steps) == (3 * base.steps, 3 * base.warmup_steps) and cfg.method == "dt"
+    with pytest.raises(ValueError, match="no random-rate recipe is chosen yet"):
+        results.run_config("hopper-medium", 0, "recipe_x3", out, "base", 30000)
+    monkeypatch.setattr(results, "RECIPE", "rr_both")
+    monkeypatch.setitem(results.AGENTS_OF, "recipe_x3", [(results._budget_agent("recipe_x3"), "final.pt")])
+    cfg = results.run_config("walker2d-medium", 0, "recipe_x10", out, "base", 30000)
+    assert cfg.drop_rate_range == (0.0, 1.0) and cfg.finetune_drop_rate_range == (0.0, 1.0)
+    assert results.main(args + ["--runs", "dt_x3", "recipe_x3"]) == 0
+    report = (out / "RESULTS.md").read_text()
+    assert "## Claim 2 against compute" in report and (out / "budget_claim2.png").stat().st_size > 0
+    assert "| hopper-medium | DeFog U(0,1) both stages | x3 |" in report and "| hopper-medium | DT | x3 |" in report
+    assert "## The random-rate recipe against the constant rate" in report
+    assert "recipe: claim 1" in report
+    capsys.readouterr()
