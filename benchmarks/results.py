@@ -72,7 +72,7 @@ CANDIDATES = {
 }
 CANDIDATE_RUNS = tuple(CANDIDATES)
 DEV_SETTINGS = ("walker2d-expert", "hopper-medium", "halfcheetah-expert")
-RECIPE = None
+RECIPE = "rr_both"
 """The candidate chosen on DEV_SETTINGS (a CANDIDATES key), fixed once chosen: the report checks it
 against the rule, the confirmation grid runs it on all nine settings."""
 # Is claim 2 a matter of budget? The chosen recipe and DT at 3x and 10x the base training steps
