@@ -361,6 +361,7 @@ def test_recipe_choice_and_budget_runs(results, tmp_path, monkeypatch, capsys):
     cfg = results.run_config("hopper-medium", 0, "dt_x3", out, "base", 30000)
     base = results.run_config("hopper-medium", 0, "dt", out, "base", 30000)
     assert (cfg.steps, cfg.warmup_steps) == (3 * base.steps, 3 * base.warmup_steps) and cfg.method == "dt"
+    monkeypatch.setattr(results, "RECIPE", None)
     with pytest.raises(ValueError, match="no random-rate recipe is chosen yet"):
         results.run_config("hopper-medium", 0, "recipe_x3", out, "base", 30000)
     monkeypatch.setattr(results, "RECIPE", "rr_both")
