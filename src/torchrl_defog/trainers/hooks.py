@@ -309,12 +309,6 @@ class CheckpointHook(_DualHook):
             self.failed = err
             raise
 
-    def state_dict(self) -> dict:
-        return {}
-
-    def load_state_dict(self, state) -> None:
-        return None
-
 
 class LogHook(_DualHook):
     """Sends the step's scalars to a TorchRL logger every ``every`` steps (on TorchRL's
