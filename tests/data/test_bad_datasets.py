@@ -149,7 +149,7 @@ def test_training_stops_before_any_step(kind, good, tmp_path, monkeypatch, capsy
     def no_step(self):
         raise AssertionError("a training step ran on a bad dataset")
 
-    monkeypatch.setattr(OfflineTrainer, "optim_step", no_step)
+    monkeypatch.setattr(OfflineTrainer, "next_batch", no_step)
     out = tmp_path / "run"
     rc = defog(["train", "--preset", "tiny", "--dataset", str(d), "--logger", "none", "--out", str(out),
                 "--no-progress"])

@@ -84,3 +84,62 @@ def test_unknown_stage_names_both_vocabularies():
     trainer, _ = _trainer(1)
     with pytest.raises(ValueError, match=r"unknown stage 'post_batch'.*TorchRL's"):
         trainer.register_op("post_batch", lambda: None)
+
+
+def test_steps_run_in_torchrl_trainer_loop_in_stage_order(monkeypatch):
+    from torchrl.trainers import Trainer
+
+    trainer, _ = _trainer(2)
+    assert isinstance(trainer.loop, Trainer)
+    calls = []
+    loop_steps = []
+    real_optim_steps = Trainer.optim_steps
+
+    def spy(self, batch, **kw):  # the steps go through TorchRL's own optimisation loop
+        loop_steps.append(batch.batch_size)
+        return real_optim_steps(self, batch, **kw)
+
+    monkeypatch.setattr(Trainer, "optim_steps", spy)
+    for stage in ("pre_step", "post_optim", "end"):
+        trainer.register_op(stage, lambda tr, s=stage: calls.append(s))
+    trainer.register_op("batch_process", lambda b: calls.append("batch_process") or b)
+    trainer.register_op("post_loss", lambda tr, loss: calls.append("post_loss"))
+    trainer.register_op("post_step", lambda tr, logs: calls.append("post_step"))
+    trainer.register_op("setup", lambda: calls.append("setup"))
+    trainer.register_op("pre_steps_log", lambda b: calls.append(("pre_steps_log", trainer.collected_frames)))
+    trainer.register_op("pre_optim_steps", lambda: calls.append("pre_optim_steps"))
+    trainer.register_op("process_optim_batch", lambda b: calls.append(("process_optim_batch", b.batch_size)) or b)
+    trainer.register_op("post_optim", lambda: calls.append("torchrl post_optim"))
+    trainer.register_op("post_optim_log", lambda b: calls.append("post_optim_log"))
+    trainer.register_op("post_steps", lambda: calls.append(("post_steps", trainer.step)))
+    trainer.register_op("post_steps_log", lambda b: calls.append("post_steps_log"))
+    trainer.register_op("shutdown", lambda: calls.append("shutdown"))
+    trainer.train()
+    one_step = lambda frames, step: [  # noqa: E731
+        "pre_step", "batch_process", ("pre_steps_log", frames), "pre_optim_steps",
+        ("process_optim_batch", torch.Size([4])), "post_loss", "post_optim", "torchrl post_optim", "post_optim_log",
+        "post_step", ("post_steps", step), "post_steps_log",
+    ]
+    assert calls == ["setup", *one_step(1, 1), *one_step(2, 2), "shutdown", "end"]
+    assert loop_steps == [torch.Size([4])] * 2 and trainer.loop._optim_count == 2
+
+
+def test_interrupt_inside_the_loop_fires_shutdown_and_end_and_resumes():
+    trainer, _ = _trainer(6)
+    calls = []
+    real = trainer.next_batch
+
+    def interrupting():
+        if trainer.step == 3 and not calls:
+            calls.append("interrupted")
+            raise KeyboardInterrupt
+        return real()
+
+    trainer.next_batch = interrupting
+    trainer.register_op("shutdown", lambda: calls.append("shutdown"))
+    trainer.register_op("end", lambda tr: calls.append("end"))
+    trainer.train()
+    assert trainer.interrupted and trainer.step == 3 and calls == ["interrupted", "shutdown", "end"]
+    trainer.interrupted = False
+    trainer.train()  # continues from step 3: the loop's counters follow the trainer's step
+    assert trainer.step == 6 and trainer.collected_frames == 6 and trainer.loop._optim_count == 6

@@ -107,7 +107,7 @@ def test_online_odt_baseline_no_dropping(tiny_dataset_root, tmp_path):
 
 def test_online_resume_equals_uninterrupted(tiny_dataset_root, tmp_path, monkeypatch):
     ref = train_run(_cfg(tiny_dataset_root, checkpoint_every=1), tmp_path / "ref", progress=False)
-    real_step = OfflineTrainer.optim_step
+    real_step = OfflineTrainer.next_batch
     fired = {"done": False}
 
     def interrupting(self):
@@ -116,7 +116,7 @@ def test_online_resume_equals_uninterrupted(tiny_dataset_root, tmp_path, monkeyp
             raise KeyboardInterrupt
         return real_step(self)
 
-    monkeypatch.setattr(OfflineTrainer, "optim_step", interrupting)
+    monkeypatch.setattr(OfflineTrainer, "next_batch", interrupting)
     part = train_run(_cfg(tiny_dataset_root, checkpoint_every=1), tmp_path / "part", progress=False)
     assert part.get("interrupted")
     assert load_checkpoint(part["checkpoint"])["trainer"]["stage"] == "online"

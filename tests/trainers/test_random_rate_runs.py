@@ -25,13 +25,13 @@ def _policy_equal(a, b):
 @pytest.fixture
 def samplers(monkeypatch):
     seen = []
-    real = OfflineTrainer.optim_step
+    real = OfflineTrainer.next_batch
 
     def spy(self):
         seen.append((self.stage, self.replay_buffer.sampler.process))
         return real(self)
 
-    monkeypatch.setattr(OfflineTrainer, "optim_step", spy)
+    monkeypatch.setattr(OfflineTrainer, "next_batch", spy)
     return seen
 
 

@@ -51,7 +51,7 @@ RANDOM_RATES = dict(drop_rate_range=(0.0, 1.0), finetune_drop_rate_range=(0.5, 1
 def test_resume_equals_uninterrupted(tiny_dataset_root, tmp_path, monkeypatch, stop_at, extra):
     ref = train_run(_cfg(tiny_dataset_root, **extra), tmp_path / "ref", progress=False)
 
-    real_step = OfflineTrainer.optim_step
+    real_step = OfflineTrainer.next_batch
     fired = {"done": False}
 
     def interrupting(self):
@@ -60,7 +60,7 @@ def test_resume_equals_uninterrupted(tiny_dataset_root, tmp_path, monkeypatch, s
             raise KeyboardInterrupt
         return real_step(self)
 
-    monkeypatch.setattr(OfflineTrainer, "optim_step", interrupting)
+    monkeypatch.setattr(OfflineTrainer, "next_batch", interrupting)
     part = train_run(_cfg(tiny_dataset_root, **extra), tmp_path / "part", progress=False)
     assert part.get("interrupted")
     assert load_checkpoint(part["checkpoint"])["trainer"]["step"] == stop_at

@@ -50,7 +50,7 @@ def test_lock_released_on_errors_and_ctrl_c(tiny_dataset_root, tmp_path, monkeyp
     def interrupt(self):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(OfflineTrainer, "optim_step", interrupt)
+    monkeypatch.setattr(OfflineTrainer, "next_batch", interrupt)
     res = train_run(get_preset("tiny", dataset_root=str(tiny_dataset_root), logger="none"), out, progress=False)
     assert res["interrupted"] and not (out / ".lock").exists()
 

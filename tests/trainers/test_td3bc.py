@@ -198,7 +198,7 @@ def test_clean_td3bc_drops_nothing(tiny_dataset_root, tmp_path, monkeypatch):
 
 def test_resume_equals_uninterrupted(tiny_dataset_root, tmp_path, monkeypatch):
     ref = train_run(_cfg(tiny_dataset_root), tmp_path / "ref", progress=False)
-    real_step = OfflineTrainer.optim_step
+    real_step = OfflineTrainer.next_batch
     fired = {"done": False}
 
     def interrupting(self):
@@ -207,7 +207,7 @@ def test_resume_equals_uninterrupted(tiny_dataset_root, tmp_path, monkeypatch):
             raise KeyboardInterrupt
         return real_step(self)
 
-    monkeypatch.setattr(OfflineTrainer, "optim_step", interrupting)
+    monkeypatch.setattr(OfflineTrainer, "next_batch", interrupting)
     part = train_run(_cfg(tiny_dataset_root), tmp_path / "part", progress=False)
     assert part.get("interrupted") and load_checkpoint(part["checkpoint"])["trainer"]["step"] == 13
     resumed = train_run(_cfg(tiny_dataset_root), tmp_path / "part", resume=True, progress=False)

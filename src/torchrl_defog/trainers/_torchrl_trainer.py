@@ -3,8 +3,9 @@
 The hooks of :mod:`torchrl_defog.trainers.hooks` register on either trainer: the package's
 :class:`~torchrl_defog.trainers.OfflineTrainer` (its stages, ``op(trainer, ...)``) or TorchRL's
 ``Trainer`` (TorchRL's stages and call signatures: ``post_optim`` ops take no argument,
-``process_optim_batch`` ops take and return the batch). This module is the one place that reads
-TorchRL's trainer beyond its public ``register_op`` / ``register_module``.
+``process_optim_batch`` ops take and return the batch). This module is where the hooks read
+TorchRL's trainer beyond its public ``register_op`` / ``register_module`` (the package's own loop,
+which runs in TorchRL's, reads it in ``trainer._TorchRLLoop``).
 """
 from __future__ import annotations
 

@@ -1,12 +1,15 @@
-"""A small hook-based offline training loop in the style of TorchRL's ``Trainer``.
+"""The offline training loop: the package's stages on TorchRL's :class:`torchrl.trainers.Trainer`.
 
-TorchRL's :class:`torchrl.trainers.Trainer` is built around a data collector; offline
-Decision-Transformer training has none (TorchRL's own sota ``dt.py`` writes its loop by hand).
-:class:`OfflineTrainer` keeps TorchRL's vocabulary (``register_op(stage, op)``, hooks with
-``state_dict``) for an offline loop: sample a batch from a replay buffer, compute a TorchRL loss,
-backward, clip (after backward: TorchRL's sota ``dt.py`` clips before, a no-op), step.
+Offline Decision-Transformer training has no data collector (TorchRL's sota ``dt.py`` writes its
+loop by hand). :class:`OfflineTrainer` runs the offline stages in TorchRL's own loop
+(:attr:`OfflineTrainer.loop`, a ``torchrl.trainers.Trainer``): an offline data source in the
+pattern of TorchRL's ``OfflinePretrainingCollector`` yields one batch per step drawn from the replay
+buffer, and an ``OptimizationStepper`` does the step (loss, backward, clip after backward --
+TorchRL's sota ``dt.py`` clips before, a no-op --, optimiser, scheduler). Measured at the ``base``
+preset, TorchRL's loop runs as many steps/s as the hand-written loop it replaced and trains
+bit-identical weights (``benchmarks/bench_trainer_loop.py``, docs/architecture.md).
 
-Stages, in the order they fire within one step:
+The package's stages, in the order they fire within one step:
 
 ``pre_step``      ``op(trainer)`` before sampling (stage switches live here)
 ``batch_process`` ``op(batch) -> batch`` after sampling
@@ -16,14 +19,14 @@ Stages, in the order they fire within one step:
 ``end``           ``op(trainer)`` once, when training ends or is interrupted
 
 TorchRL's own hooks (``LogScalar``, ``LRSchedulerHook``, ``EarlyStopping``, any
-``TrainerHookBase``) register here too, at TorchRL's stage names and call signatures
-(:data:`TORCHRL_STAGES`): an offline step is one collected batch of one optimisation step, so
-``pre_optim_steps`` / ``post_steps`` fire around every step, ``process_optim_batch`` ops take and
-return the sampled batch, a ``post_optim`` op that takes no argument is TorchRL's (one that takes
-the trainer is this loop's), the ``*_log`` ops' dicts go to :attr:`logger` and ``_log_dict``
-(where ``EarlyStopping`` reads its metric); ``register_module`` components are checkpointed with
-the trainer; ``_optim_count`` and ``collected_frames`` count steps; ``request_stop`` ends the
-run at the end of the step.
+``TrainerHookBase``) register at TorchRL's stage names (:data:`TORCHRL_STAGES`) and run in
+TorchRL's loop with its call signatures: an offline step is one collected batch (the sampled one)
+of one optimisation step, so the per-batch stages (``pre_steps_log``, ``post_steps``,
+``post_steps_log``) fire every step with it and ``collected_frames`` counts steps; a
+``post_optim`` op that takes no argument is TorchRL's (one that takes the trainer is the
+package's); the ``*_log`` ops' dicts go to :attr:`~OfflineTrainer.logger` and ``_log_dict`` (where
+``EarlyStopping`` reads its metric); ``register_module`` components are checkpointed with the
+trainer; ``request_stop`` ends the run at the end of the step.
 """
 from __future__ import annotations
 
@@ -32,15 +35,18 @@ import time
 from typing import Callable, Dict, List, Optional
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
+from torchrl.trainers import OptimizationStepper, Trainer
 
 __all__ = ["OfflineTrainer", "StepLogs", "make_optimizer", "warmup_schedule", "sum_losses"]
 
 STAGES = ("pre_step", "batch_process", "post_loss", "post_optim", "post_step", "end")
-#: TorchRL ``Trainer`` stages this loop fires with TorchRL's signatures (``post_optim``: ops that
-#: take no argument)
+#: TorchRL ``Trainer`` stages an offline step fires, with TorchRL's signatures (``post_optim``: ops
+#: that take no argument); TorchRL's ``post_loss`` / ``process_loss`` / ``optimizer`` stages belong
+#: to its default step, which the package's optimisation stepper replaces
 TORCHRL_STAGES = ("setup", "pre_optim_steps", "process_optim_batch", "post_optim", "post_optim_log",
-                  "post_steps", "pre_steps_log", "post_steps_log", "post_optim_complete_log", "shutdown")
+                  "post_steps", "pre_steps_log", "post_steps_log", "post_optim_complete_log", "pre_epoch",
+                  "post_epoch", "pre_epoch_log", "post_epoch_log", "shutdown")
 
 
 def _takes_no_argument(op: Callable) -> bool:
@@ -142,8 +148,57 @@ def warmup_schedule(optimizer: torch.optim.Optimizer, warmup_steps: int):
     )
 
 
+class _OfflineBatches:
+    """The loop's data source, in the pattern of TorchRL's ``OfflinePretrainingCollector``: one
+    batch per step (:meth:`OfflineTrainer.next_batch`) until the trainer has run its steps or a
+    stop was requested."""
+
+    init_random_frames = 0
+
+    def __init__(self, trainer: "OfflineTrainer"):
+        self.trainer = trainer
+        self.count = 0  # batches yielded: TorchRL's collected frames, offline
+
+    def __iter__(self):
+        tr = self.trainer
+        while tr.step < tr.total_steps and not tr._stop_training:
+            batch = tr.next_batch()
+            self.count += 1
+            yield batch
+
+    def shutdown(self) -> None:
+        pass
+
+
+class _UpdateStepper(OptimizationStepper):
+    """TorchRL's optimisation step filled with :meth:`OfflineTrainer.update`; returns the step's
+    scalars as TorchRL's steppers do (a TensorDict, for the ``post_optim_complete_log`` ops)."""
+
+    def __init__(self, trainer: "OfflineTrainer"):
+        self.owner = trainer
+
+    def step(self, trainer, sub_batch: TensorDictBase) -> TensorDictBase:
+        logs = self.owner._step_logs = self.owner.update(sub_batch)
+        return TensorDict({k: v for k, v in dict.items(logs) if isinstance(v, torch.Tensor)}, [])
+
+
+class _TorchRLLoop(Trainer):
+    """TorchRL's ``Trainer``, running the steps of an :class:`OfflineTrainer`."""
+
+    def _pre_steps_log_hook(self, batch: TensorDictBase) -> None:
+        # TORCHRL WORKAROUND: Trainer.train adds the collected batch's numel to collected_frames;
+        # offline a collected batch is one step, so the count is the batches drawn (fixed here,
+        # the first point after the count where an op can read it)
+        self.collected_frames = self.collector.count
+        super()._pre_steps_log_hook(batch)
+
+
 class OfflineTrainer:
-    """Offline training loop with TorchRL-style hooks.
+    """Offline training with the package's stages and TorchRL's hooks, in TorchRL's loop.
+
+    :attr:`loop` is the ``torchrl.trainers.Trainer`` that runs the steps (see the module's
+    docstring); TorchRL hooks register on this trainer (``hook.register(trainer)``) or on
+    :attr:`loop` directly, and the package's stages are fired from inside it.
 
     Args:
         loss_module: a TorchRL loss (``DTLoss``, ``OnlineDTLoss``, ``TD3BCLoss``, ...); its
@@ -239,7 +294,7 @@ class OfflineTrainer:
         self.corrupted_at: Optional[int] = None
         self.loss_module = loss_module
         self.replay_buffer = replay_buffer
-        self.optimizer = optimizer
+        self._optimizer = optimizer
         self.scheduler = scheduler
         self.total_steps = int(total_steps)
         self.grad_clip = grad_clip
@@ -251,15 +306,20 @@ class OfflineTrainer:
         self.stage = "main"
         self.interrupted = False
         self._ops: Dict[str, List] = {s: [] for s in STAGES}
-        self._torchrl_ops: Dict[str, List] = {s: [] for s in TORCHRL_STAGES}
         self._hooks: List = []  # objects with state_dict / load_state_dict / on_load
-        self._modules: Dict[str, object] = {}  # TorchRL's register_module components
         self._last_logs: Dict = {}
-        self._batch = None  # the step's batch, for TorchRL's per-batch *_log ops
-        self.logger = None  # a TorchRL logger for the TorchRL hooks' *_log ops
-        self._log_dict: Dict[str, list] = {}
-        self._stop_training = False
-        self._stop_reason: Optional[str] = None
+        self._step_logs: Optional[StepLogs] = None
+        self._bar = None
+        self._t0, self._s0 = 0.0, 0
+        self._batches = _OfflineBatches(self)
+        self._stepper = _UpdateStepper(self)
+        #: the ``torchrl.trainers.Trainer`` that runs the steps
+        self.loop = _TorchRLLoop(
+            collector=self._batches, total_frames=self.total_steps, frame_skip=1, optim_steps_per_batch=1,
+            loss_module=loss_module, optimizer=optimizer, optimization_stepper=self._stepper, progress_bar=False,
+            log_interval=0, auto_log_optim_steps=False,
+        )
+        self.loop.register_op("post_steps", self._end_of_step)  # first: the package's post_step ops
 
     @property
     def last_logs(self) -> Dict[str, float]:
@@ -275,49 +335,16 @@ class OfflineTrainer:
     def register_op(self, stage: str, op: Callable) -> None:
         """Register ``op`` at ``stage``: one of :data:`STAGES` (``op(trainer, ...)``), or of
         :data:`TORCHRL_STAGES` with TorchRL's signature (see the module's docstring)."""
-        if stage == "post_optim" and _takes_no_argument(op):
-            self._torchrl_ops[stage].append(op)
-        elif stage in self._ops:
+        if stage in self._ops and not (stage == "post_optim" and _takes_no_argument(op)):
             self._ops[stage].append(op)
-        elif stage in self._torchrl_ops:
-            self._torchrl_ops[stage].append(op)
+        elif stage in TORCHRL_STAGES:
+            self.loop.register_op(stage, op)
         else:
             raise ValueError(f"unknown stage {stage!r}; stages: {STAGES}, and TorchRL's {TORCHRL_STAGES}")
 
     def register_module(self, name: str, module) -> None:
         """TorchRL's ``Trainer.register_module``: ``module``'s state is checkpointed with the trainer."""
-        if name in self._modules:
-            raise RuntimeError(f"{name} is already registered, choose a different name.")
-        self._modules[name] = module
-
-    # -- the TorchRL side: logging, stopping, counters ------------------------------------
-    @property
-    def _optim_count(self) -> int:
-        return self.step
-
-    @property
-    def collected_frames(self) -> int:
-        """Offline, a step is a collected batch: the steps done (TorchRL hooks count frames)."""
-        return self.step
-
-    def request_stop(self, reason: Optional[str] = None) -> None:
-        """End training after the current step (TorchRL's ``Trainer.request_stop``)."""
-        self._stop_training = True
-        self._stop_reason = reason
-
-    def _log(self, log_pbar: bool = False, **kwargs) -> None:
-        """What TorchRL's ``*_log`` ops return: kept in ``_log_dict``, sent to :attr:`logger`."""
-        for key, value in kwargs.items():
-            value = float(value.item() if hasattr(value, "item") else value)
-            self._log_dict.setdefault(key, []).append(value)
-            if self.logger is not None:
-                self.logger.log_scalar(key, value, step=self.step)
-
-    def _fire_torchrl(self, stage: str, *args):
-        for op in self._torchrl_ops[stage]:
-            out = op(*args)
-            if stage.endswith("_log") and isinstance(out, dict):
-                self._log(**{k: v for k, v in out.items() if k != "log_pbar"})
+        self.loop.register_module(name, module)
 
     def register_hook(self, hook) -> None:
         """Register a hook object: ``hook.register(trainer)`` registers its ops."""
@@ -328,18 +355,69 @@ class OfflineTrainer:
         for op in self._ops[stage]:
             op(*args)
 
+    # -- what TorchRL's hooks read of their trainer: the loop's ----------------------------
+    @property
+    def optimizer(self) -> torch.optim.Optimizer:
+        return self._optimizer
+
+    @optimizer.setter
+    def optimizer(self, optimizer: torch.optim.Optimizer) -> None:
+        self._optimizer = optimizer
+        self.loop.optimizer = optimizer  # a hook that replaces it (freeze-trunk) replaces it in the loop too
+
+    @property
+    def logger(self):
+        """A TorchRL logger for the TorchRL hooks' ``*_log`` ops (``None``: kept in ``_log_dict`` only)."""
+        return self.loop.logger
+
+    @logger.setter
+    def logger(self, logger) -> None:
+        self.loop.logger = logger
+
+    @property
+    def _log_dict(self) -> Dict[str, list]:
+        return self.loop._log_dict
+
+    def _log(self, log_pbar: bool = False, **kwargs) -> None:
+        self.loop._log(log_pbar=log_pbar, **kwargs)
+
+    @property
+    def _stop_training(self) -> bool:
+        return self.loop._stop_training
+
+    def request_stop(self, reason: Optional[str] = None) -> None:
+        """End training after the current step (TorchRL's ``Trainer.request_stop``)."""
+        self.loop.request_stop(reason)
+
+    @property
+    def _optim_count(self) -> int:
+        return self.loop._optim_count
+
+    @property
+    def collected_frames(self) -> int:
+        """Offline, a step is a collected batch: the batches drawn (TorchRL hooks count frames)."""
+        return self.loop.collected_frames
+
+    def _torchrl_modules(self) -> Dict[str, object]:
+        return {k: m for k, m in self.loop._modules.items() if m is not self._stepper}
+
     # -- one step -------------------------------------------------------------------------
     def optim_step(self) -> StepLogs:
+        """One step outside the loop: :meth:`next_batch`, then :meth:`update` on it (the
+        package's ops fire, TorchRL's hooks do not: they run in :meth:`train`)."""
+        return self.update(self.next_batch())
+
+    def next_batch(self) -> TensorDictBase:
+        """The step's batch: the ``pre_step`` ops, a sample of the buffer, the ``batch_process`` ops."""
         self._fire("pre_step", self)
-        self._fire_torchrl("pre_optim_steps")
         batch = self.replay_buffer.sample()
         for op in self._ops["batch_process"]:
             batch = op(batch)
-        for op in self._torchrl_ops["process_optim_batch"]:
-            out = op(batch)
-            if isinstance(out, TensorDictBase):
-                batch = out
-        self._batch = batch
+        return batch
+
+    def update(self, batch: TensorDictBase) -> StepLogs:
+        """One optimisation step on ``batch``: loss, backward, clip, optimiser and scheduler steps,
+        then the ``post_optim`` ops; returns the step's scalars."""
         if self.device is not None and batch.device != self.device:
             batch = batch.to(self.device, non_blocking=True)
         self.loss_module.train()
@@ -360,8 +438,6 @@ class OfflineTrainer:
         logs["lr"] = self.optimizer.param_groups[0]["lr"]
         self.step += 1
         self._fire("post_optim", self)
-        self._fire_torchrl("post_optim")
-        self._fire_torchrl("post_optim_log", batch)
         return logs
 
     def _loss(self, batch):
@@ -439,58 +515,48 @@ class OfflineTrainer:
         return self._ddp
 
     def train(self) -> None:
-        """Run until ``total_steps``; Ctrl-C fires the ``end`` hooks (which checkpoint) and returns."""
-        bar = None
+        """Run until ``total_steps`` in :attr:`loop`; Ctrl-C fires the ``end`` hooks (which
+        checkpoint) and returns."""
         if self.progress:
             from tqdm.auto import tqdm
 
-            bar = tqdm(total=self.total_steps, initial=self.step, desc="train", dynamic_ncols=True)
-        t0, s0 = time.perf_counter(), self.step
-        show_every = max(10, self.check_every)
+            self._bar = tqdm(total=self.total_steps, initial=self.step, desc="train", dynamic_ncols=True)
+        self._t0, self._s0 = time.perf_counter(), self.step
+        loop = self.loop
+        loop.total_frames = self.total_steps
+        self._batches.count = loop.collected_frames = loop._optim_count = self.step  # a resumed run
         self._compile_modules()
-        self._fire_torchrl("setup")
         try:
-            while self.step < self.total_steps and not self._stop_training:
-                logs = self.optim_step()
-                dt = time.perf_counter() - t0
-                logs["steps_per_s"] = (self.step - s0) / dt if dt > 0 else math.nan
-                self._last_logs = logs
-                self._fire("post_step", self, logs)
-                if any(self._torchrl_ops[s] for s in ("post_steps", "pre_steps_log", "post_steps_log",
-                                                      "post_optim_complete_log")):
-                    self._torchrl_step_end(logs)
-                if bar is not None:
-                    bar.update(1)
-                    if self.step % show_every == 0 or self.step == self.total_steps:
-                        bar.set_postfix(
-                            stage=self.stage, loss=f"{logs['loss']:.4f}",
-                            it_s=f"{logs['steps_per_s']:.1f}", refresh=False,
-                        )
+            loop.train()
             self.flush_checks()
         except KeyboardInterrupt:
             self.interrupted = True
         finally:
-            if bar is not None:
-                bar.close()
+            if self._bar is not None:
+                self._bar.close()
+                self._bar = None
             self._uncompile()
-            self._fire_torchrl("shutdown")
             self._fire("end", self)
 
-    def _torchrl_step_end(self, logs) -> None:
-        # one step is one collected batch: TorchRL's per-batch stages, with the step's batch
-        self._fire_torchrl("pre_steps_log", self._batch)
-        self._fire_torchrl("post_steps")
-        self._fire_torchrl("post_steps_log", self._batch)
-        if self._torchrl_ops["post_optim_complete_log"]:
-            from tensordict import TensorDict
-
-            losses = TensorDict({k: torch.as_tensor(v) for k, v in logs.items() if k.startswith("loss")}, [])
-            self._fire_torchrl("post_optim_complete_log", self.step, losses)
+    def _end_of_step(self) -> None:
+        # the loop's first post_steps op: the step's scalars, the package's post_step ops, the bar
+        logs = self._step_logs
+        dt = time.perf_counter() - self._t0
+        logs["steps_per_s"] = (self.step - self._s0) / dt if dt > 0 else math.nan
+        self._last_logs = logs
+        self._fire("post_step", self, logs)
+        bar = self._bar
+        if bar is not None:
+            bar.update(1)
+            if self.step % max(10, self.check_every) == 0 or self.step == self.total_steps:
+                bar.set_postfix(stage=self.stage, loss=f"{logs['loss']:.4f}", it_s=f"{logs['steps_per_s']:.1f}",
+                                refresh=False)
 
     # -- state ----------------------------------------------------------------------------
     def state_dict(self) -> dict:
         # Only the sampler's state (drop mask, RNG, counters): the storage is the dataset itself.
         sampler = getattr(self.replay_buffer, "_sampler", None)
+        modules = self._torchrl_modules()
         return {
             "step": self.step,
             "stage": self.stage,
@@ -501,7 +567,7 @@ class OfflineTrainer:
             # a hook without state is None (TorchRL's hooks give {}; checkpoints stay as they were)
             "hooks": [(h.state_dict() or None) if hasattr(h, "state_dict") else None for h in self._hooks],
             "rng": {"torch": torch.get_rng_state()},
-            **({"modules": {name: m.state_dict() for name, m in self._modules.items()}} if self._modules else {}),
+            **({"modules": {name: m.state_dict() for name, m in modules.items()}} if modules else {}),
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -522,8 +588,9 @@ class OfflineTrainer:
         if state.get("sampler") is not None and sampler is not None:
             sampler.load_state_dict(state["sampler"])
         torch.set_rng_state(state["rng"]["torch"])
+        modules = self._torchrl_modules()
         for name, mstate in state.get("modules", {}).items():
-            if name not in self._modules:
+            if name not in modules:
                 raise KeyError(f"the checkpoint holds the state of TorchRL component {name!r}, which this trainer "
-                               f"has not registered (registered: {sorted(self._modules)})")
-            self._modules[name].load_state_dict(mstate)
+                               f"has not registered (registered: {sorted(modules)})")
+            modules[name].load_state_dict(mstate)
