@@ -102,7 +102,8 @@ def main(argv=None) -> int:
     p.add_argument("--finetune-steps", type=int, default=200)
     p.add_argument("--repeats", type=int, default=4)
     p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--contenders", nargs="+", default=["handwritten", "torchrl", "torchrl_logging"], choices=list(CONTENDERS))
+    p.add_argument("--contenders", nargs="+", default=["handwritten", "torchrl", "torchrl_logging"],
+                   choices=list(CONTENDERS))
     p.add_argument("--dataset-root", default=str(ROOT / "results" / "base" / "data"))
     args = p.parse_args(argv)
 

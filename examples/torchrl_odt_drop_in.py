@@ -26,7 +26,7 @@ built from TorchRL's pieces: a ``Collector`` in the frame-dropping pipeline, ``T
    ``ReplayBufferTrainer`` extends the buffer (the buffer refuses a batch on another scale);
 5. evaluation: the return per test drop rate, each episode in its own env.
 
-Run it (a few minutes on 2 CPU cores at the default tiny size; the dataset is regenerated from
+Run it (about a minute on 2 CPU cores at the default tiny size; the dataset is regenerated from
 the bundled Hopper policy)::
 
     python examples/torchrl_odt_drop_in.py --drop-rate 0.8
@@ -83,10 +83,10 @@ class Config:
     collect_target_return: float = 7200.0
     stacked_frames: int = 20  # online_dt.py's context (CatFrames N, inference_context)
     batch_size: int = 32
-    lr: float = 1e-4
+    lr: float = 1e-3  # online_dt.py: 1e-4 with Lamb over ~10k steps; Adam at this tiny budget
     weight_decay: float = 5e-4
     warmup_steps: int = 30
-    pretrain_gradient_steps: int = 60
+    pretrain_gradient_steps: int = 300
     clip_grad: float = 0.25
     alpha_init: float = 0.1
     target_entropy: float = -3.0  # -action_dim (online_dt.py: "auto")
@@ -279,14 +279,16 @@ def main(cfg: Config) -> dict:
         temperature_loss = loss_vals["loss_alpha"]
         transformer_optim.zero_grad()
         transformer_loss.backward()
-        torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.clip_grad)  # after backward (online_dt.py clips before: a no-op)
+        # clipped after backward (online_dt.py clips before it: a no-op)
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), cfg.clip_grad)
         transformer_optim.step()
         temperature_optim.zero_grad()
         temperature_loss.backward()
         temperature_optim.step()
         scheduler.step()
         losses.append(float(transformer_loss.detach()))
-        if cfg.pretrain_log_interval and (i % cfg.pretrain_log_interval == 0 or i == cfg.pretrain_gradient_steps - 1):
+        last = i == cfg.pretrain_gradient_steps - 1
+        if cfg.pretrain_log_interval and (i % cfg.pretrain_log_interval == 0 or last):
             print(f"pretrain step {i:5d}  loss {losses[-1]:.4f}  ({time.perf_counter() - t0:.1f} s)", flush=True)
     probe.phase = "evaluation"
     policy.eval()
@@ -312,8 +314,8 @@ def main(cfg: Config) -> dict:
     trainer = Trainer(
         collector=collector, total_frames=cfg.online_frames, frame_skip=1,
         optim_steps_per_batch=cfg.optim_steps_per_batch, loss_module=loss_module, optimizer=optimizer,
-        optimization_stepper=DefaultOptimizationStepper(), clip_grad_norm=True, clip_norm=cfg.clip_grad, progress_bar=False, logger=logger,
-        log_interval=cfg.frames_per_batch,
+        optimization_stepper=DefaultOptimizationStepper(), clip_grad_norm=True, clip_norm=cfg.clip_grad,
+        progress_bar=False, logger=logger, log_interval=cfg.frames_per_batch,
     )
 
     def collection_starts() -> None:  # the collector's forward passes count as collection

@@ -94,7 +94,8 @@ def finetune_process(cfg):
 
 @dataclass
 class Run:
-    """What one training run is made of; filled in by :func:`train_run` and the method's
+    """What one training run is made of; filled in by
+    :func:`~torchrl_defog.trainers.recipe.train_run` and the method's
     :meth:`Method.build`, read by the stages."""
 
     cfg: Any
