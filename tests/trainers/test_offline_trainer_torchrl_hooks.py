@@ -143,3 +143,28 @@ def test_interrupt_inside_the_loop_fires_shutdown_and_end_and_resumes():
     trainer.interrupted = False
     trainer.train()  # continues from step 3: the loop's counters follow the trainer's step
     assert trainer.step == 6 and trainer.collected_frames == 6 and trainer.loop._optim_count == 6
+
+
+def test_the_loop_never_reads_the_padding_mask_back_to_count_frames():
+    """TorchRL counts a collected batch's frames with ``mask.sum().item()``: a device sync per step
+    on an accelerator. The per-batch stages get the batch without the mask; the loss the whole one."""
+
+    class MaskedBuffer:
+        def sample(self):
+            return TensorDict({"x": torch.ones(4), ("collector", "mask"): torch.tensor([True, True, False, True])}, [4])
+
+    class Loss(_Loss):
+        seen = []
+
+        def forward(self, td):
+            self.seen.append(("collector", "mask") in td.keys(True))
+            return super().forward(td)
+
+    loss = Loss()
+    trainer = OfflineTrainer(loss, MaskedBuffer(), torch.optim.SGD(loss.parameters(), lr=0.1), total_steps=3,
+                             progress=False)
+    per_batch = []
+    trainer.register_op("pre_steps_log", lambda b: per_batch.append(("collector", "mask") in b.keys(True)))
+    trainer.register_op("process_optim_batch", lambda b: per_batch.append(int(b["collector", "mask"].sum())) or b)
+    trainer.train()
+    assert per_batch == [False, 3] * 3 and Loss.seen == [True] * 3 and trainer.collected_frames == 3

@@ -23,7 +23,8 @@ TorchRL's own hooks (``LogScalar``, ``LRSchedulerHook``, ``EarlyStopping``, any
 ``TrainerHookBase``) register at TorchRL's stage names (:data:`TORCHRL_STAGES`) and run in
 TorchRL's loop with its call signatures: an offline step is one collected batch (the sampled one)
 of one optimisation step, so the per-batch stages (``pre_steps_log``, ``post_steps``,
-``post_steps_log``) fire every step with it and ``collected_frames`` counts steps; a
+``post_steps_log``) fire every step with it (less its ``("collector", "mask")``, which TorchRL's
+loop would read back to the host to count frames) and ``collected_frames`` counts steps; a
 ``post_optim`` op that takes no argument is TorchRL's (one that takes the trainer is the
 package's); the ``*_log`` ops' dicts go to :attr:`~OfflineTrainer.logger` and ``_log_dict`` (where
 ``EarlyStopping`` reads its metric); ``register_module`` components are checkpointed with the
@@ -149,6 +150,9 @@ def warmup_schedule(optimizer: torch.optim.Optimizer, warmup_steps: int):
     )
 
 
+_MASK_KEY = ("collector", "mask")
+
+
 class _OfflineBatches:
     """The loop's data source, in the pattern of TorchRL's ``OfflinePretrainingCollector``: one
     batch per step (:meth:`OfflineTrainer.next_batch`) until the trainer has run its steps or a
@@ -163,9 +167,13 @@ class _OfflineBatches:
     def __iter__(self):
         tr = self.trainer
         while tr.step < tr.total_steps and not tr._stop_training:
-            batch = tr.next_batch()
+            batch = tr._optim_batch = tr.next_batch()
             self.count += 1
-            yield batch
+            # TORCHRL WORKAROUND: Trainer.train counts a collected batch's frames as
+            # ``batch["collector", "mask"].sum().item()``, a device sync per step when the buffer
+            # samples on an accelerator; the per-batch stages get the batch without its padding
+            # mask, the optimisation step the whole batch (the first process_optim_batch op)
+            yield batch.exclude(_MASK_KEY) if _MASK_KEY in batch.keys(True) else batch
 
     def shutdown(self) -> None:
         pass
@@ -320,7 +328,10 @@ class OfflineTrainer:
             loss_module=loss_module, optimizer=optimizer, optimization_stepper=self._stepper, progress_bar=False,
             log_interval=0, auto_log_optim_steps=False,
         )
-        self.loop.register_op("post_steps", self._end_of_step)  # first: the package's post_step ops
+        self._optim_batch: Optional[TensorDictBase] = None
+        # first at their stages: the step's whole batch, and the package's post_step ops
+        self.loop.register_op("process_optim_batch", self._whole_batch)
+        self.loop.register_op("post_steps", self._end_of_step)
 
     @property
     def last_logs(self) -> Dict[str, float]:
@@ -538,6 +549,9 @@ class OfflineTrainer:
                 self._bar = None
             self._uncompile()
             self._fire("end", self)
+
+    def _whole_batch(self, collected: TensorDictBase) -> TensorDictBase:
+        return self._optim_batch  # the collected batch is the same one, without its padding mask
 
     def _end_of_step(self) -> None:
         # the loop's first post_steps op: the step's scalars, the package's post_step ops, the bar
