@@ -6,8 +6,8 @@ loop by hand). :class:`OfflineTrainer` runs the offline stages in TorchRL's own 
 pattern of TorchRL's ``OfflinePretrainingCollector`` yields one batch per step drawn from the replay
 buffer, and an ``OptimizationStepper`` does the step (loss, backward, clip after backward --
 TorchRL's sota ``dt.py`` clips before, a no-op --, optimiser, scheduler). Measured at the ``base``
-preset, TorchRL's loop runs at 0.975x the steps/s of the hand-written loop it replaced (within
-the machine's round-to-round spread) and trains bit-identical weights
+preset, TorchRL's loop runs at 0.994x the steps/s of the hand-written loop it replaced (0.975x
+on a noisier machine) and trains bit-identical weights
 (``benchmarks/bench_trainer_loop.py``, docs/architecture.md).
 
 The package's stages, in the order they fire within one step:
