@@ -621,6 +621,7 @@ def budget_section(agg, roots, out: Path) -> list:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullFormatter
 
     cpu = _train_cpu(roots)
     recipe = CANDIDATES[RECIPE][0] if RECIPE else None
@@ -632,6 +633,7 @@ def budget_section(agg, roots, out: Path) -> list:
              "|---|---|---|---|---|---|---|---|"]
     fig, axes = plt.subplots(1, len(BUDGET_SETTINGS), figsize=(5 * len(BUDGET_SETTINGS), 3.6), squeeze=False)
     for ax, s in zip(axes[0], BUDGET_SETTINGS):
+        ticks = []
         for name, points in series.items():
             xs, ys = [], []
             for agent, k in points:
@@ -642,7 +644,7 @@ def budget_section(agg, roots, out: Path) -> list:
                 secs = [v for (ss, _, a), v in cpu.items() if ss == s and a == agent and v]
                 mean_s = sum(secs) / len(secs) if secs else None
                 kept = d8 / d0 if d0 > LEARNED else float("nan")
-                lines.append(f"| {s} | {name} | x{k} | {d0:.1f} | {d8:.1f} | "
+                lines.append(f"| {s} | {agent} | x{k} | {d0:.1f} | {d8:.1f} | "
                              + ("-" if kept != kept else f"{100 * kept:.0f}%") + " | "
                              + ("-" if mean_s is None else f"{mean_s:.0f}") + f" | {by[0.0]['seeds']} |")
                 if mean_s is not None and kept == kept:
@@ -650,8 +652,13 @@ def budget_section(agg, roots, out: Path) -> list:
                     ys.append(100 * kept)
             if xs:
                 ax.plot(xs, ys, marker="o", label=name)
+                ticks += xs
         ax.axhline(70, color="grey", ls="--", lw=0.8)
         ax.set_xscale("log")
+        # each run's CPU seconds as the ticks (log-scale minor labels crowd a narrow range)
+        ax.xaxis.set_major_locator(FixedLocator(sorted(ticks)))
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x:.0f}"))
+        ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_title(s)
         ax.set_xlabel("training CPU s per run")
         ax.set_ylabel("% of drop-0 score kept at 0.8")

@@ -371,7 +371,7 @@ def test_recipe_choice_and_budget_runs(results, tmp_path, monkeypatch, capsys):
     assert results.main(args + ["--runs", "dt_x3", "recipe_x3"]) == 0
     report = (out / "RESULTS.md").read_text()
     assert "## Claim 2 against compute" in report and (out / "budget_claim2.png").stat().st_size > 0
-    assert "| hopper-medium | DeFog U(0,1) both stages | x3 |" in report and "| hopper-medium | DT | x3 |" in report
+    assert "| hopper-medium | DeFog U(0,1) both stages x3 | x3 |" in report and "| hopper-medium | DT x3 | x3 |" in report
     assert "## The random-rate recipe against the constant rate" in report
     assert "recipe: claim 1" in report
     capsys.readouterr()
