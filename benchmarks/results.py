@@ -79,6 +79,7 @@ against the rule, the confirmation grid runs it on all nine settings."""
 # (main, freeze-trunk and warm-up steps; 1x are the grid's own runs): run -> (what, factor)
 BUDGET_RUNS = {"recipe_x3": ("recipe", 3), "recipe_x10": ("recipe", 10), "dt_x3": ("dt", 3), "dt_x10": ("dt", 10)}
 BUDGET_SETTINGS = ("hopper-medium", "walker2d-medium")
+BUDGET_SEEDS = (0, 1)
 
 
 def _budget_agent(run: str) -> str:
@@ -632,10 +633,11 @@ def budget_section(agg, roots, out: Path) -> list:
              "| setting | agent | steps | drop 0 | drop 0.8 | kept | train CPU s per run (mean) | seeds |",
              "|---|---|---|---|---|---|---|---|"]
     fig, axes = plt.subplots(1, len(BUDGET_SETTINGS), figsize=(5 * len(BUDGET_SETTINGS), 3.6), squeeze=False)
+    reading = []  # per setting and agent: the share kept at each step factor measured
     for ax, s in zip(axes[0], BUDGET_SETTINGS):
         ticks = []
         for name, points in series.items():
-            xs, ys = [], []
+            xs, ys, shares = [], [], []
             for agent, k in points:
                 by = {round(r["drop_rate"], 3): r for r in agg if r["env"] == s and r["agent"] == agent}
                 if 0.0 not in by or 0.8 not in by:
@@ -647,9 +649,13 @@ def budget_section(agg, roots, out: Path) -> list:
                 lines.append(f"| {s} | {agent} | x{k} | {d0:.1f} | {d8:.1f} | "
                              + ("-" if kept != kept else f"{100 * kept:.0f}%") + " | "
                              + ("-" if mean_s is None else f"{mean_s:.0f}") + f" | {by[0.0]['seeds']} |")
+                if kept == kept:
+                    shares.append(f"{100 * kept:.0f}% at x{k}")
                 if mean_s is not None and kept == kept:
                     xs.append(mean_s)
                     ys.append(100 * kept)
+            if shares:
+                reading.append(f"- {s}, {name}: " + ", ".join(shares))
             if xs:
                 ax.plot(xs, ys, marker="o", label=name)
                 ticks += xs
@@ -668,8 +674,16 @@ def budget_section(agg, roots, out: Path) -> list:
     png = out / "budget_claim2.png"
     fig.savefig(png, dpi=110)
     plt.close(fig)
-    return lines + ["", f"![claim 2 against compute]({png.name})", "",
-                    "Claim 2 asks DeFog to keep >= 70% (dashed line) and DT <= 40%.", ""]
+    lines += ["", f"![claim 2 against compute]({png.name})", "",
+              "Claim 2 asks DeFog to keep >= 70% (dashed line) and DT <= 40%. The share kept at 0.8, "
+              "by step factor (means over the seeds finished):", ""] + reading
+    finished = {(ss, seed, a) for (ss, seed, a) in cpu}
+    missing = [f"{s} {r} seed {seed}" for s in BUDGET_SETTINGS for r in BUDGET_RUNS for seed in BUDGET_SEEDS
+               if (s, seed, _budget_agent(r)) not in finished]
+    if missing:
+        lines += ["", f"Budget runs not finished yet ({len(missing)} of "
+                  f"{len(BUDGET_SETTINGS) * len(BUDGET_RUNS) * len(BUDGET_SEEDS)}): " + "; ".join(missing) + "."]
+    return lines + [""]
 
 
 def write_report(out: Path, budget: str, command: str, roots=None) -> Path:

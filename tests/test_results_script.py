@@ -372,6 +372,9 @@ def test_recipe_choice_and_budget_runs(results, tmp_path, monkeypatch, capsys):
     report = (out / "RESULTS.md").read_text()
     assert "## Claim 2 against compute" in report and (out / "budget_claim2.png").stat().st_size > 0
     assert "| hopper-medium | DeFog U(0,1) both stages x3 | x3 |" in report and "| hopper-medium | DT x3 | x3 |" in report
+    todo = report.split("Budget runs not finished yet", 1)[1].split("\n", 1)[0]
+    assert "hopper-medium dt_x10 seed 0" in todo and "walker2d-medium recipe_x3 seed 1" in todo
+    assert "hopper-medium dt_x3 seed 0" not in todo and "hopper-medium recipe_x3 seed 0" not in todo
     assert "## The random-rate recipe against the constant rate" in report
     assert "recipe: claim 1" in report
     capsys.readouterr()
