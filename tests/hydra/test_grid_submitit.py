@@ -24,7 +24,7 @@ from torchrl_defog.cli import main as defog  # noqa: E402
 from .test_entry_point import same_payload  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
-STEPS, CKPT = 20, 4
+STEPS, CKPT = 48, 4  # a wide window between the first checkpoint and the end, for the kill on a loaded machine
 
 
 def _results():
@@ -46,13 +46,23 @@ def _kill_after_first_checkpoint(run_glob, proc, timeout=300.0):
             except (OSError, ValueError, KeyError):
                 continue  # being written
             rd = lock.parent
-            while time.monotonic() < deadline:
-                os.kill(pid, signal.SIGSTOP)
-                if (rd / "checkpoint.pt").exists():
-                    os.kill(pid, signal.SIGKILL)
-                    return rd
-                os.kill(pid, signal.SIGCONT)
-                time.sleep(0.005)
+            try:
+                while time.monotonic() < deadline:
+                    os.kill(pid, signal.SIGSTOP)
+                    if (rd / "checkpoint.pt").exists():
+                        os.kill(pid, signal.SIGKILL)
+                        return rd
+                    os.kill(pid, signal.SIGCONT)
+                    time.sleep(0.005)
+            except ProcessLookupError:
+                proc.kill()
+                files = sorted(str(f.relative_to(rd)) for f in rd.rglob("*"))
+                runlog = (rd / "defog.log").read_text() if (rd / "defog.log").exists() else ""
+                errs = {str(f.relative_to(rd.parents[3])): f.read_text()[-1500:]
+                        for f in rd.parents[3].glob(".submitit/*/*_log.err")}  # the jobs' own stderr
+                raise AssertionError(f"the run's process {pid} ended before it could be killed; run dir: {files}; "
+                                     f"defog.log: {runlog[-2000:]}; job stderr: {errs}; "
+                                     f"log: {proc.communicate()[0][-3000:]}") from None
         time.sleep(0.02)
     raise AssertionError("the run to kill never started")
 
