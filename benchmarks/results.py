@@ -678,11 +678,19 @@ def budget_section(agg, roots, out: Path) -> list:
               "Claim 2 asks DeFog to keep >= 70% (dashed line) and DT <= 40%. The share kept at 0.8, "
               "by step factor (means over the seeds finished):", ""] + reading
     finished = {(ss, seed, a) for (ss, seed, a) in cpu}
-    missing = [f"{s} {r} seed {seed}" for s in BUDGET_SETTINGS for r in BUDGET_RUNS for seed in BUDGET_SEEDS
-               if (s, seed, _budget_agent(r)) not in finished]
-    if missing:
-        lines += ["", f"Budget runs not finished yet ({len(missing)} of "
-                  f"{len(BUDGET_SETTINGS) * len(BUDGET_RUNS) * len(BUDGET_SEEDS)}): " + "; ".join(missing) + "."]
+    todo = [(s, r, seed) for s in BUDGET_SETTINGS for r in BUDGET_RUNS for seed in BUDGET_SEEDS
+            if (s, seed, _budget_agent(r)) not in finished]
+    if todo:
+        envs = sorted({s.split("-", 1)[0] for s, _, _ in todo})
+        levels = sorted({s.split("-", 1)[1] for s, _, _ in todo})
+        runs = [r for r in BUDGET_RUNS if any(r == t[1] for t in todo)]
+        seeds = sorted({seed for _, _, seed in todo})
+        lines += ["", f"Budget runs not finished yet ({len(todo)} of "
+                  f"{len(BUDGET_SETTINGS) * len(BUDGET_RUNS) * len(BUDGET_SEEDS)}): "
+                  + "; ".join(f"{s} {r} seed {seed}" for s, r, seed in todo) + ". This runs them (finished "
+                  f"runs are skipped, one CPU thread each): `python benchmarks/results.py --out {out} --envs "
+                  f"{' '.join(envs)} --levels {' '.join(levels)} --seeds {' '.join(map(str, seeds))} --runs "
+                  f"{' '.join(runs)} --workers 2`."]
     return lines + [""]
 
 

@@ -375,6 +375,10 @@ def test_recipe_choice_and_budget_runs(results, tmp_path, monkeypatch, capsys):
     todo = report.split("Budget runs not finished yet", 1)[1].split("\n", 1)[0]
     assert "hopper-medium dt_x10 seed 0" in todo and "walker2d-medium recipe_x3 seed 1" in todo
     assert "hopper-medium dt_x3 seed 0" not in todo and "hopper-medium recipe_x3 seed 0" not in todo
+    command = todo.split("This runs them", 1)[1]
+    assert f"--out {out} --envs hopper walker2d --levels medium --seeds 0 1 --runs " in command
+    runs_left = command.split("--runs ", 1)[1].split(" --workers", 1)[0].split()
+    assert "recipe_x3" in runs_left and "dt_x10" in runs_left and set(runs_left) <= set(results.BUDGET_RUNS)
     assert "## The random-rate recipe against the constant rate" in report
     assert "recipe: claim 1" in report
     capsys.readouterr()
