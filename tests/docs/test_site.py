@@ -53,6 +53,11 @@ def test_api_reference_covers_every_public_subpackage():
 
 
 def test_markdown_links_resolve():
+    """Every relative link points at a file in the tree, or at an API page the build writes
+    (``docs/api/index.rst`` and one page per ``API_GROUPS`` entry of ``docs/conf.py``), so that
+    it holds on a fresh clone before any ``sphinx-build``."""
+    api = ROOT / "docs" / "api"
+    generated = {api / "index.rst"} | {api / f"{slug}.rst" for slug, *_ in _conf_groups()}
     pages = [ROOT / "README.md", ROOT / "RESULTS.md", *sorted((ROOT / "docs").rglob("*.md"))]
     broken = []
     for page in pages:
@@ -61,6 +66,7 @@ def test_markdown_links_resolve():
         for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", page.read_text()):
             if "://" in target or target.startswith("mailto:"):
                 continue
-            if not (page.parent / target).exists():
+            path = (page.parent / target).resolve()
+            if not path.exists() and path not in generated:
                 broken.append(f"{page.relative_to(ROOT)} -> {target}")
     assert not broken, broken
