@@ -24,7 +24,7 @@ from torchrl_defog.cli import main as defog  # noqa: E402
 from .test_entry_point import same_payload  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
-STEPS, CKPT = 48, 4  # a wide window between the first checkpoint and the end, for the kill on a loaded machine
+STEPS, CKPT = 48, 4  # a wide window between the first checkpoint and the end, for the kill
 
 
 def _results():
@@ -35,9 +35,11 @@ def _results():
 
 
 def _kill_after_first_checkpoint(run_glob, proc, timeout=300.0):
-    """SIGKILL the process training the run (its pid is in the run lock) right after its first
-    checkpoint: once the lock is there the process runs in 5 ms slices (SIGSTOP / SIGCONT), and
-    is killed at the first stop that finds ``checkpoint.pt``; returns the run directory."""
+    """SIGKILL the process training the run (its pid is in the run lock) as soon as its first
+    checkpoint is there (``checkpoint.pt`` appears by one rename, so it is whole); returns the
+    run directory. The run keeps ``STEPS - CKPT`` steps between that and its end. No SIGSTOP /
+    SIGCONT: submitit's job process logs every SIGCONT from a signal handler, and a stream of
+    them breaks its logging mid-write (a reentrant flush) and ends the job."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline and proc.poll() is None:
         for lock in run_glob():
@@ -46,23 +48,24 @@ def _kill_after_first_checkpoint(run_glob, proc, timeout=300.0):
             except (OSError, ValueError, KeyError):
                 continue  # being written
             rd = lock.parent
-            try:
-                while time.monotonic() < deadline:
-                    os.kill(pid, signal.SIGSTOP)
-                    if (rd / "checkpoint.pt").exists():
+            while time.monotonic() < deadline:
+                if (rd / "checkpoint.pt").exists():
+                    try:
                         os.kill(pid, signal.SIGKILL)
                         return rd
-                    os.kill(pid, signal.SIGCONT)
-                    time.sleep(0.005)
-            except ProcessLookupError:
-                proc.kill()
-                files = sorted(str(f.relative_to(rd)) for f in rd.rglob("*"))
-                runlog = (rd / "defog.log").read_text() if (rd / "defog.log").exists() else ""
-                errs = {str(f.relative_to(rd.parents[3])): f.read_text()[-1500:]
-                        for f in rd.parents[3].glob(".submitit/*/*_log.err")}  # the jobs' own stderr
-                raise AssertionError(f"the run's process {pid} ended before it could be killed; run dir: {files}; "
-                                     f"defog.log: {runlog[-2000:]}; job stderr: {errs}; "
-                                     f"log: {proc.communicate()[0][-3000:]}") from None
+                    except ProcessLookupError:
+                        break
+                if proc.poll() is not None or not lock.exists():
+                    break
+                time.sleep(0.002)
+            proc.kill()
+            files = sorted(str(f.relative_to(rd)) for f in rd.rglob("*"))
+            runlog = (rd / "defog.log").read_text() if (rd / "defog.log").exists() else ""
+            errs = {str(f.relative_to(rd.parents[3])): f.read_text()[-1500:]
+                    for f in rd.parents[3].glob(".submitit/*/*_log.err")}  # the jobs' own stderr
+            raise AssertionError(f"the run's process {pid} ended before it could be killed; run dir: {files}; "
+                                 f"defog.log: {runlog[-2000:]}; job stderr: {errs}; "
+                                 f"log: {proc.communicate()[0][-3000:]}")
         time.sleep(0.02)
     raise AssertionError("the run to kill never started")
 
