@@ -635,7 +635,7 @@ def budget_section(agg, roots, out: Path) -> list:
     fig, axes = plt.subplots(1, len(BUDGET_SETTINGS), figsize=(5 * len(BUDGET_SETTINGS), 3.6), squeeze=False)
     reading = []  # per setting and agent: the share kept at each step factor measured
     for ax, s in zip(axes[0], BUDGET_SETTINGS):
-        ticks = []
+        ticks = {}  # step factor -> the CPU seconds of its points
         for name, points in series.items():
             xs, ys, shares = [], [], []
             for agent, k in points:
@@ -654,19 +654,25 @@ def budget_section(agg, roots, out: Path) -> list:
                 if mean_s is not None and kept == kept:
                     xs.append(mean_s)
                     ys.append(100 * kept)
+                    ticks.setdefault(k, []).append(mean_s)
             if shares:
                 reading.append(f"- {s}, {name}: " + ", ".join(shares))
             if xs:
                 ax.plot(xs, ys, marker="o", label=name)
-                ticks += xs
+                for x, y in zip(xs, ys):  # each point's CPU seconds beside it
+                    ax.annotate(f"{x:.0f} s", (x, y), textcoords="offset points", xytext=(0, 6),
+                                ha="center", fontsize=7)
         ax.axhline(70, color="grey", ls="--", lw=0.8)
         ax.set_xscale("log")
-        # each run's CPU seconds as the ticks (log-scale minor labels crowd a narrow range)
-        ax.xaxis.set_major_locator(FixedLocator(sorted(ticks)))
-        ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x:.0f}"))
+        # one tick per step factor, at the geometric mean of its points' CPU seconds
+        where = {k: math.exp(sum(map(math.log, v)) / len(v)) for k, v in sorted(ticks.items())}
+        ax.xaxis.set_major_locator(FixedLocator(list(where.values())))
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _, where=where: next(
+            (f"x{k}" for k, w in where.items() if abs(w - x) <= 1e-6 * w), "")))
+        ax.margins(y=0.12)  # room for the labels of the top points
         ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_title(s)
-        ax.set_xlabel("training CPU s per run")
+        ax.set_xlabel("training steps (x the base preset); points: training CPU s per run")
         ax.set_ylabel("% of drop-0 score kept at 0.8")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
