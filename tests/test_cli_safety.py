@@ -115,8 +115,10 @@ def test_two_concurrent_collects_one_wins_the_dataset_is_whole(tmp_path):
     assert sorted(r[0] for r in res) == [0, 2], res
     loser_err = next(r[2] for r in res if r[0] == 2).strip()
     assert len(loser_err.splitlines()) == 1 and loser_err.startswith("defog collect: error:"), loser_err
-    assert ("is in use by pid" in loser_err or "already exists" in loser_err
-            or "while this one was being written" in loser_err), loser_err
+    # the loser met the winner's lock written (its pid), or still being written (created, not yet
+    # filled: the winner is between O_EXCL and its write), or the finished dataset
+    assert ("is in use by pid" in loser_err or "is being locked by another process right now" in loser_err
+            or "already exists" in loser_err or "while this one was being written" in loser_err), loser_err
     td = load_dataset(tmp_path / "defog" / "hopper" / "medium-v0")
     info = dataset_info(tmp_path / "defog" / "hopper" / "medium-v0")
     assert td.numel() == steps == info.total_steps and int(td["episode"].max()) + 1 == info.total_episodes
