@@ -649,9 +649,10 @@ def budget_section(agg, roots, out: Path) -> list:
                 lines.append(f"| {s} | {agent} | x{k} | {d0:.1f} | {d8:.1f} | "
                              + ("-" if kept != kept else f"{100 * kept:.0f}%") + " | "
                              + ("-" if mean_s is None else f"{mean_s:.0f}") + f" | {by[0.0]['seeds']} |")
-                if kept == kept:
-                    shares.append(f"{100 * kept:.0f}% at x{k}")
-                if mean_s is not None and kept == kept:
+                if kept != kept:  # nan: no drop-0 score to keep a share of
+                    continue
+                shares.append(f"{100 * kept:.0f}% at x{k}")
+                if mean_s is not None:
                     xs.append(mean_s)
                     ys.append(100 * kept)
                     ticks.setdefault(k, []).append(mean_s)
@@ -683,13 +684,13 @@ def budget_section(agg, roots, out: Path) -> list:
     lines += ["", f"![claim 2 against compute]({png.name})", "",
               "Claim 2 asks DeFog to keep >= 70% (dashed line) and DT <= 40%. The share kept at 0.8, "
               "by step factor (means over the seeds finished):", ""] + reading
-    finished = {(ss, seed, a) for (ss, seed, a) in cpu}
     todo = [(s, r, seed) for s in BUDGET_SETTINGS for r in BUDGET_RUNS for seed in BUDGET_SEEDS
-            if (s, seed, _budget_agent(r)) not in finished]
+            if (s, seed, _budget_agent(r)) not in cpu]  # cpu: a key per finished (setting, seed, agent)
     if todo:
-        envs = sorted({s.split("-", 1)[0] for s, _, _ in todo})
-        levels = sorted({s.split("-", 1)[1] for s, _, _ in todo})
-        runs = [r for r in BUDGET_RUNS if any(r == t[1] for t in todo)]
+        env_levels = [s.split("-", 1) for s, _, _ in todo]
+        envs = sorted({env for env, _ in env_levels})
+        levels = sorted({level for _, level in env_levels})
+        runs = [r for r in BUDGET_RUNS if r in {run for _, run, _ in todo}]
         seeds = sorted({seed for _, _, seed in todo})
         lines += ["", f"Budget runs not finished yet ({len(todo)} of "
                   f"{len(BUDGET_SETTINGS) * len(BUDGET_RUNS) * len(BUDGET_SEEDS)}): "
