@@ -622,7 +622,7 @@ def budget_section(agg, roots, out: Path) -> list:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.ticker import FixedLocator, FuncFormatter, NullFormatter
+    from matplotlib.ticker import NullFormatter
 
     cpu = _train_cpu(roots)
     recipe = CANDIDATES[RECIPE][0] if RECIPE else None
@@ -667,9 +667,7 @@ def budget_section(agg, roots, out: Path) -> list:
         ax.set_xscale("log")
         # one tick per step factor, at the geometric mean of its points' CPU seconds
         where = {k: math.exp(sum(map(math.log, v)) / len(v)) for k, v in sorted(ticks.items())}
-        ax.xaxis.set_major_locator(FixedLocator(list(where.values())))
-        ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _, where=where: next(
-            (f"x{k}" for k, w in where.items() if abs(w - x) <= 1e-6 * w), "")))
+        ax.set_xticks(list(where.values()), [f"x{k}" for k in where])
         ax.margins(y=0.12)  # room for the labels of the top points
         ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_title(s)
