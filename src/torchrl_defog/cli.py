@@ -14,6 +14,7 @@ SUBCOMMANDS: dict[str, str] = {
     "ars": "torchrl_defog.datasets.ars_cmd",
     "collect": "torchrl_defog.datasets.collect_cmd",
     "train": "torchrl_defog.trainers.train_cmd",
+    "dynamics": "torchrl_defog.trainers.dynamics_cmd",
     "eval": "torchrl_defog.eval.eval_cmd",
     "plot": "torchrl_defog.eval.plot_cmd",
     "render": "torchrl_defog.eval.render_cmd",

@@ -26,6 +26,7 @@ CHANGED = {
     "lr": 3e-3, "weight_decay": 0.0, "warmup_steps": 2, "grad_clip": 1.0,
     "drop_rate": 0.3, "drop_rate_start": 0.0, "markov_drop": (0.2, 0.9), "max_delay": 2,
     "drop_rate_range": (0.0, 1.0), "drop_rate_window": 20, "finetune_drop_rate_range": (0.2, 0.9),
+    "predictor": "dynamics.pt",
     "finetune_steps": 3, "finetune_drop_rate": 0.5, "finetune_train": ("drop_span",),
     "online_steps": 3, "online_updates_per_rollout": 7, "online_rollouts": 2, "online_buffer_size": 9,
     "online_target_return": 999.0, "online_target_scale": 3.0, "online_drop_rate": 0.1, "online_lr": 5e-4,

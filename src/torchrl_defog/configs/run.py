@@ -114,6 +114,11 @@ class RunConfig:
     drop_rate_window: Optional[int] = None
     """With ``drop_rate_range`` (and ``finetune_drop_rate_range``): draw the rate per window of
     this many steps of a trajectory instead of once per trajectory."""
+    predictor: Optional[str] = None
+    """Path of a dynamics-model checkpoint (``defog dynamics``): the dropped frames of the training
+    data become the model's rollouts from the last delivered frame through the dataset's actions
+    (``make_defog_buffer(placeholder="predicted")``, recomputed with every mask) instead of the
+    held frame; the return-to-go stays held. None (default, the paper): the held frame."""
     max_delay: int = 0
     """Train-time frame delays: with each mask draw every kept frame also arrives up to this many
     steps late (uniform), the model sees the newest arrived frame with its age as the span
@@ -239,6 +244,10 @@ class RunConfig:
         if self.drop_rate_range is not None and (self.markov_drop is not None or self.drop_rate_start is not None):
             raise ValueError("drop_rate_range cannot be combined with markov_drop or drop_rate_start "
                              "(choose one train-time process)")
+        if self.predictor is not None and self.max_delay:
+            raise ValueError(f"predictor={self.predictor!r} fills dropped frames by rolling the model through the "
+                             f"actions since the last delivered frame; it does not combine with max_delay="
+                             f"{self.max_delay} (set max_delay=0)")
         if self.drop_rate_window is not None:
             w = self.drop_rate_window
             try:

@@ -30,6 +30,7 @@ def make_defog_buffer(
     seed: Optional[int] = None,
     placeholder: str = "last",
     noise_scale: float = 1.0,
+    predictor=None,
     drop_action: bool = False,
     drop_next: bool = False,
     observation_keys: Sequence[NestedKey] = ("observation",),
@@ -81,8 +82,10 @@ def make_defog_buffer(
         drop_rate, process, update_interval, fixed_mask, length_weighted, seed, traj_key,
             end_keys, mask_key, keys: see :class:`~torchrl_defog.data.FrameDropSampler`. With neither
             ``drop_rate`` nor ``process`` nothing is dropped (a plain Decision Transformer buffer).
-        placeholder, noise_scale, drop_action, drop_next, observation_keys: see
-            :class:`~torchrl_defog.data.FrameDropStorage`.
+        placeholder, noise_scale, predictor, drop_action, drop_next, observation_keys: see
+            :class:`~torchrl_defog.data.FrameDropStorage` (``placeholder="predicted",
+            predictor=DynamicsModel(...)`` fills the dropped frames with the model's rollouts
+            through the dataset's actions, recomputed at each mask re-draw).
         transform: a replay-buffer transform, run on every sample (it sees the dropped frames,
             ``drop_span`` and the mask).
         prefetch (int, optional): batches to prepare in background threads.
@@ -161,6 +164,7 @@ def make_defog_buffer(
         observation_keys=observation_keys,
         placeholder=placeholder,
         noise_scale=noise_scale,
+        predictor=predictor,
         drop_action=drop_action,
         drop_next=drop_next,
         device="cpu" if device is None else device,

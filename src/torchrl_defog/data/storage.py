@@ -16,8 +16,9 @@ from .trajectories import check_flat_data
 
 __all__ = ["FrameDropStorage", "FrameDropWindow", "PLACEHOLDERS"]
 
-#: What a dropped frame is replaced with (the paper's Appendix C.2 ablations).
-PLACEHOLDERS = ("last", "zeros", "noise")
+#: What a dropped frame is replaced with (the paper's Appendix C.2 ablations, and ``"predicted"``:
+#: a learned dynamics model's rollout from the last delivered frame).
+PLACEHOLDERS = ("last", "zeros", "noise", "predicted")
 
 
 def _next(key: NestedKey) -> NestedKey:
@@ -67,7 +68,14 @@ class FrameDropStorage(TensorStorage):
             dataset's step-to-step changes ``next_obs - obs`` (mean ``mu``, std ``sigma`` per
             feature), added up over the span: ``N(k mu, k sigma^2) * noise_scale`` for span
             ``k``; the return-to-go stays the last delivered one. The noise is a pure function
-            of the mask draw and the transition index: fixed while the mask is.
+            of the mask draw and the transition index: fixed while the mask is. Or
+            ``"predicted"``: the rollout of ``predictor`` from the last delivered frame through
+            the dataset's true actions since, what
+            :class:`~torchrl_defog.envs.PredictedFrameTransform` gives the policy at test time;
+            the return-to-go stays the last delivered one. The fill of the whole dataset is
+            computed once per mask (at each re-draw), vectorised over the steps of equal span.
+        predictor (DynamicsModel, optional): the model of ``placeholder="predicted"`` (one
+            observation key, the model's observation).
         noise_scale (float): scale of the ``"noise"`` placeholder (the paper tries 0.1 and 0.5).
         drop_action (bool): also drop the action input (the paper's "drop action" ablation): the
             sample's ``action_key`` then holds the last delivered action (zeros with
@@ -98,6 +106,7 @@ class FrameDropStorage(TensorStorage):
         return_to_go_key: NestedKey = "return_to_go",
         placeholder: str = "last",
         noise_scale: float = 1.0,
+        predictor=None,
         drop_action: bool = False,
         action_key: NestedKey = "action",
         action_target_key: NestedKey = "action_target",
@@ -126,14 +135,20 @@ class FrameDropStorage(TensorStorage):
                 f"{sorted(map(str, storage.keys(True, True)))}"
             )
         self._noise_stats = None
-        self.set_placeholder(placeholder, noise_scale)
+        self.predictor = None
+        self._fill = None  # (the spans it was computed for, the filled frames [N, ...])
+        self.set_placeholder(placeholder, noise_scale, predictor=predictor)
         self._pending: Optional[FrameDropWindow] = None
         self.drop_state: Optional[DropState] = None  # the mask of the last window handed over
 
-    def set_placeholder(self, placeholder: str, noise_scale: Optional[float] = None) -> None:
-        """Change the placeholder of dropped frames (and the noise scale) between stages."""
+    def set_placeholder(self, placeholder: str, noise_scale: Optional[float] = None, *, predictor=None) -> None:
+        """Change the placeholder of dropped frames (the noise scale, the predictor) between stages."""
         if placeholder not in PLACEHOLDERS:
             raise ValueError(f"placeholder must be one of {PLACEHOLDERS}, got {placeholder!r}")
+        if predictor is not None:
+            self._set_predictor(predictor)
+        if placeholder == "predicted" and self.predictor is None:
+            raise ValueError("placeholder='predicted' needs predictor=DynamicsModel(...) (`defog dynamics` trains one)")
         if noise_scale is not None:
             noise_scale = float(noise_scale)
             if not math.isfinite(noise_scale) or noise_scale < 0:
@@ -142,6 +157,52 @@ class FrameDropStorage(TensorStorage):
         if placeholder == "noise" and self._noise_stats is None:
             self._noise_stats = {k: self._step_change_stats(k) for k in self.observation_keys}
         self.placeholder = placeholder
+
+    def _set_predictor(self, predictor) -> None:
+        from ..modules.dynamics import DynamicsModel
+
+        if not isinstance(predictor, DynamicsModel):
+            raise TypeError(f"predictor must be a DynamicsModel, got {type(predictor).__name__}")
+        if len(self.observation_keys) != 1:
+            raise ValueError(f"placeholder='predicted' fills one observation key, got observation_keys="
+                             f"{list(self.observation_keys)}")
+        obs = self._storage.get(self.observation_keys[0])
+        act = self._storage.get(self.action_key, None)
+        if act is None or obs.shape[1:] != (predictor.observation_dim,) or act.shape[1:] != (predictor.action_dim,):
+            raise ValueError(
+                f"predictor: a DynamicsModel({predictor.observation_dim}, {predictor.action_dim}) does not fit "
+                f"the data's {self.observation_keys[0]!r} {tuple(obs.shape[1:])} and {self.action_key!r} "
+                f"{None if act is None else tuple(act.shape[1:])}"
+            )
+        self.predictor = predictor.to(obs.device).eval()
+        self._fill = None
+
+    def predicted_frames(self, span: torch.Tensor) -> torch.Tensor:
+        """The frames of the whole dataset as ``placeholder="predicted"`` reads them under drop
+        spans ``span`` (``[N]``): the true frame where the span is 0, else the predictor's
+        rollout from the frame ``span`` steps back through the true actions since. A step of
+        span ``d`` is one prediction from its predecessor (span ``d - 1``), so the dataset takes
+        ``max(span)`` batched calls of the model, one per span value. Cached per mask."""
+        cached = self._fill
+        if cached is not None and cached[0] is span:
+            return cached[1]
+        key = self.observation_keys[0]
+        src = self._src()
+        obs, act = src.get(key), src.get(self.action_key)
+        fill = obs.clone()
+        if span.numel() and bool(((span[1:] > 0) & (span[1:] != span[:-1] + 1)).any() | (span[:1] > 0).any()):
+            raise ValueError("placeholder='predicted' needs drop spans (a span grows by one per dropped step); "
+                             "it does not combine with train-time frame delays")
+        max_span = int(span.max()) if span.numel() else 0
+        with torch.no_grad():
+            for d in range(1, max_span + 1):
+                idx = (span == d).nonzero().squeeze(-1)
+                for lo in range(0, idx.numel(), 1 << 16):
+                    i = idx[lo:lo + (1 << 16)]
+                    pred, _, _ = self.predictor.predict(fill[i - 1].float(), act[i - 1].float())
+                    fill[i] = pred.to(fill.dtype)
+        self._fill = (span, fill)
+        return fill
 
     def _step_change_stats(self, key):
         next_key = _next(key)
@@ -211,9 +272,12 @@ class FrameDropStorage(TensorStorage):
         return out
 
     def _placeholder(self, key, value, index, span, dropped):
-        if self.placeholder == "last" or (key not in self.observation_keys and self.placeholder == "noise"):
+        if self.placeholder == "last" or (key not in self.observation_keys and self.placeholder in ("noise", "predicted")):
             return value
         cond = dropped.view(dropped.shape + (1,) * (value.ndim - dropped.ndim))
+        if self.placeholder == "predicted":
+            fill = self.predicted_frames(self.drop_state.span)
+            return torch.where(cond, fill[index.clamp_max(fill.shape[0] - 1)], value)
         if self.placeholder == "zeros":
             return torch.where(cond, torch.zeros((), dtype=value.dtype), value)
         return value + self._noise(key, index, span, value)

@@ -110,6 +110,9 @@ class DropRateSweep:
     ref_source: Optional[str] = None
     #: the agent's train-time drop processes (``Agent.train_process``; None when unknown)
     train_process: Optional[dict] = None
+    #: the transform that filled the lost frames (its repr, e.g. a ``PredictedFrameTransform``);
+    #: None: a lost frame is the held one
+    fill: Optional[str] = None
 
     def normalise(self, ret: float) -> float:
         """The normalised score of return ``ret`` (NaN without usable reference returns)."""
@@ -182,6 +185,7 @@ def make_eval_env(
     hold_keys=("observation", "return_to_go"),
     env_factory: Optional[Callable] = None,
     workers: int = 1,
+    fill_transform: Optional[Callable] = None,
 ):
     """The evaluation pipeline: N gymnasium envs (one per episode) as one TorchRL batched env.
 
@@ -193,7 +197,9 @@ def make_eval_env(
     (:class:`~torchrl_defog.envs.vector.ShardedVectorEnv`; each sub-env is stepped as
     ``SyncVectorEnv`` steps it, so results do not depend on ``workers``).
     ``env_factory(env_seeds)``, if given, builds the batched base env instead (e.g.
-    :func:`~torchrl_defog.envs.atari.make_atari_env`'s preprocessed ALE).
+    :func:`~torchrl_defog.envs.atari.make_atari_env`'s preprocessed ALE). ``fill_transform()``,
+    if given, builds a transform placed right after the ``FrameDropTransform`` that fills the
+    lost frames (e.g. a :class:`~torchrl_defog.envs.PredictedFrameTransform`).
     """
     from torchrl.envs import Compose, DoubleToFloat, InitTracker, StepCounter, TargetReturn, TransformedEnv
     from torchrl.envs.libs.gym import GymWrapper
@@ -226,6 +232,7 @@ def make_eval_env(
                 stream_ids=torch.as_tensor(list(stream_ids), dtype=torch.int64),
                 seed=seed,
             ),
+            *([fill_transform()] if fill_transform is not None else []),
         ),
     )
 
@@ -248,6 +255,7 @@ def evaluate_drop_rates(
     device=None,
     reference: Optional[ReferenceScores] = None,
     exploration_type="deterministic",
+    fill_transform: Optional[Callable] = None,
 ) -> DropRateSweep:
     """Evaluate ``policy`` at every test drop rate, ``episodes`` episodes each.
 
@@ -277,6 +285,11 @@ def evaluate_drop_rates(
             ``set_exploration_type`` takes it (``"deterministic"``, the default, as TorchRL's sota
             evaluations do: the distribution's deterministic action; ``"random"`` samples;
             ``None`` leaves each policy's own default interaction type).
+        fill_transform: ``() -> Transform`` placed right after the ``FrameDropTransform`` of
+            every evaluation env, to fill the lost frames, e.g.
+            ``lambda: PredictedFrameTransform(model)``
+            (:class:`~torchrl_defog.envs.PredictedFrameTransform`); recorded in the sweep's
+            ``fill``. Default: a lost frame is the held one.
 
     Returns:
         a :class:`DropRateSweep` with raw and normalised returns (NaN without reference returns).
@@ -311,6 +324,8 @@ def evaluate_drop_rates(
         ref_min_score=reference.ref_min_score, ref_max_score=reference.ref_max_score,
         ref_source=reference.source,
     )
+    if fill_transform is not None:
+        sweep.fill = repr(fill_transform())
     if hasattr(policy, "eval"):
         policy.eval()
     chunk = int(chunk_size or len(jobs))
@@ -332,7 +347,7 @@ def evaluate_drop_rates(
         for group in groups:
             results.update(_run_group(
                 policy, spec.env_id, group, processes, seed, target_return, max_steps, bar, env_factory,
-                workers=workers, device=device,
+                workers=workers, device=device, fill_transform=fill_transform,
             ))
     if bar is not None:
         bar.close()
@@ -376,7 +391,7 @@ def _exploration(exploration_type):
 
 
 def _run_group(policy, env_id, group, processes, seed, target_return, max_steps, bar, env_factory=None,
-               workers=1, device=None):
+               workers=1, device=None, fill_transform=None):
     env = make_eval_env(
         env_id,
         [seed + e for _, e in group],
@@ -387,6 +402,7 @@ def _run_group(policy, env_id, group, processes, seed, target_return, max_steps,
         max_steps=max_steps,
         env_factory=env_factory,
         workers=workers,
+        fill_transform=fill_transform,
     )
     vec = getattr(env.base_env, "_env", None)
     set_active = getattr(vec, "set_active", None)  # finished episodes stop being stepped

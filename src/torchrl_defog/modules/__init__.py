@@ -8,7 +8,9 @@
   (or from TorchRL's stacked ``*_cat`` layout);
 - :func:`check_env_normalisation`: warns when env and model both normalise (see the actors'
   ``normalize=False``, the TorchRL pipeline mode);
-- :func:`freeze_trunk`: the paper's freeze-trunk finetuning stage.
+- :func:`freeze_trunk`: the paper's freeze-trunk finetuning stage;
+- :class:`DynamicsModel`: a one-step dynamics model learned from the offline data, which
+  predicts the frames a lossy link loses.
 """
 from .._lazy import lazy_exports
 
@@ -18,7 +20,7 @@ _EXPORTS = {
     "DropSpanDecisionTransformer": ".transformer", "load_vanilla_dt_state_dict": ".transformer",
     "DeFogActor": ".actors", "OnlineDeFogActor": ".actors", "make_defog_policy": ".actors",
     "DeFogInferenceWrapper": ".inference", "freeze_trunk": ".freeze",
-    "check_env_normalisation": ".normalisation",
+    "check_env_normalisation": ".normalisation", "DynamicsModel": ".dynamics",
 }
 __all__ = [
     "DropSpanDecisionTransformer",
@@ -29,5 +31,6 @@ __all__ = [
     "check_env_normalisation",
     "freeze_trunk",
     "load_vanilla_dt_state_dict",
+    "DynamicsModel",
 ]
 __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -41,6 +41,7 @@ SEQUENCE_FIELDS: FrozenSet[str] = frozenset({
 #: The main stage's train-time drop process (DeFog, TD3+BC masked).
 DROP_FIELDS: FrozenSet[str] = frozenset({
     "drop_rate", "drop_rate_start", "markov_drop", "max_delay", "drop_rate_range", "drop_rate_window",
+    "predictor",
 })
 #: The freeze-trunk stage (DeFog).
 FINETUNE_FIELDS: FrozenSet[str] = frozenset({
@@ -279,6 +280,11 @@ class Method:
         """The main stage's train-time frame delays (0: none)."""
         return 0
 
+    def fill(self, cfg) -> dict:
+        """How the buffer fills a dropped frame: ``make_defog_buffer`` keyword arguments
+        (``{}``: the held frame)."""
+        return {}
+
     def finetune_drop_process(self, cfg):
         """The freeze-trunk stage's train-time drop process (``None``: the method has no such stage)."""
         return None
@@ -335,6 +341,13 @@ class ReadsDropSchedule:
 
     def max_delay(self, cfg) -> int:
         return cfg.max_delay
+
+    def fill(self, cfg) -> dict:
+        if cfg.predictor is None:
+            return {}
+        from ...modules.dynamics import DynamicsModel
+
+        return {"placeholder": "predicted", "predictor": DynamicsModel.from_checkpoint(cfg.predictor)}
 
 
 def for_method(cfg, name: str):

@@ -60,6 +60,7 @@ class DTMethod(Method):
             seed=cfg.seed * 1_000_003 + dist.rank,
             device=run.device,
             max_delay=self.max_delay(cfg),
+            **self.fill(cfg),
         )
 
         def new_optimizer(params=None):

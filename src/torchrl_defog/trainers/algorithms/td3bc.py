@@ -89,6 +89,7 @@ class TD3BCMethod(Method):
             seed=cfg.seed * 1_000_003,
             device=run.device,
             max_delay=self.max_delay(cfg),
+            **self.fill(cfg),
         )
         run.loss = pieces.TD3BCCriticLoss(td3bc)
         run.optimizer = pieces._optimizer(td3bc, cfg.td3bc_lr)

@@ -1,0 +1,193 @@
+"""Train a DynamicsModel on an offline dataset and measure its open-loop error on held-out episodes.
+
+:func:`train_dynamics` is the one stage that makes the predictor the predicted-frame agents use:
+the dataset's episodes are split into training and held-out ones (by episode, so no held-out
+transition is seen), the model is fitted with :class:`~torchrl_defog.objectives.DynamicsLoss` on
+batches of the package's transition buffer (:func:`~torchrl_defog.data.make_transition_buffer`,
+nothing dropped: the dataset's own transitions, so no pair crosses an episode end), and
+:func:`open_loop_error` reports its k-step error (k = 1 ... ``horizon``) on the held-out episodes
+next to the error of holding the first frame, which is what an agent without a predictor sees.
+``defog dynamics`` runs it from the command line and writes the weights-only checkpoint.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, fields
+from typing import Optional
+
+import torch
+from tensordict import TensorDictBase
+
+from ..data import TrajectoryIndex, make_transition_buffer
+from ..modules.dynamics import DynamicsModel
+from ..objectives.dynamics import DynamicsLoss
+
+__all__ = ["DynamicsConfig", "train_dynamics", "open_loop_error", "split_episodes"]
+
+
+@dataclass
+class DynamicsConfig:
+    """How :func:`train_dynamics` builds and trains the model.
+
+    Attributes:
+        hidden (int): units per hidden layer. Defaults to 256.
+        depth (int): hidden layers. Defaults to 3.
+        ensemble_size (int): networks in the ensemble (their spread is an output). Defaults to 1.
+        predict_reward (bool): also learn the reward (a predicted return-to-go). Defaults to False.
+        steps (int): Adam steps. Defaults to 20000.
+        batch_size (int): transitions per step. Defaults to 256.
+        lr (float): Adam learning rate. Defaults to 1e-3.
+        holdout (float): share of the episodes held out for the open-loop error. Defaults to 0.1.
+        horizon (int): the open-loop error is measured for k = 1 ... horizon. Defaults to 20.
+        seed (int): fixes the split, the initialisation and the batches. Defaults to 0.
+    """
+
+    hidden: int = 256
+    depth: int = 3
+    ensemble_size: int = 1
+    predict_reward: bool = False
+    steps: int = 20000
+    batch_size: int = 256
+    lr: float = 1e-3
+    holdout: float = 0.1
+    horizon: int = 20
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ("hidden", "depth", "ensemble_size", "steps", "batch_size", "horizon"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or int(value) != value or value < 1:
+                raise ValueError(f"DynamicsConfig.{name} must be an integer >= 1, got {value!r}")
+        if not (0.0 < float(self.holdout) < 1.0):
+            raise ValueError(f"DynamicsConfig.holdout must be in (0, 1), got {self.holdout!r}")
+        if not (math.isfinite(float(self.lr)) and self.lr > 0):
+            raise ValueError(f"DynamicsConfig.lr must be a positive number, got {self.lr!r}")
+
+    @classmethod
+    def field_names(cls) -> list:
+        return [f.name for f in fields(cls)]
+
+
+def split_episodes(data: TensorDictBase, holdout: float, seed: int = 0):
+    """``(train, held_out)``: the dataset split by whole episodes, ``holdout`` of them (at least
+    one, and at least one left to train on) drawn with ``seed``."""
+    index = TrajectoryIndex.from_data(data)
+    n_traj = index.num_trajectories
+    if n_traj < 2:
+        raise ValueError(f"split_episodes: the dataset has {n_traj} episode(s); a held-out split needs at least 2")
+    k = min(n_traj - 1, max(1, round(holdout * n_traj)))
+    g = torch.Generator().manual_seed(int(seed))
+    held = torch.zeros(n_traj, dtype=torch.bool)
+    held[torch.randperm(n_traj, generator=g)[:k]] = True
+    traj_id = index.traj_start.long().cumsum(0) - 1
+    held_step = held[traj_id]
+    return data[~held_step], data[held_step]
+
+
+@torch.no_grad()
+def open_loop_error(model: DynamicsModel, data: TensorDictBase, *, horizon: int = 20, max_windows: int = 4096,
+                    seed: int = 0) -> dict:
+    """The k-step open-loop error of ``model`` on ``data`` (held-out episodes), k = 1 ... ``horizon``.
+
+    From windows of ``horizon`` steps inside one episode (at most ``max_windows``, drawn with
+    ``seed``), the model is rolled from the window's first frame through its actions; the error
+    of step k is the mean squared difference to the true frame k steps later, per feature in
+    units of the dataset's standard deviation (the model's ``obs_scale``). ``"hold"`` is the same
+    error for the first frame held, what an agent sees without a predictor.
+
+    Returns:
+        ``{"k": [1..horizon], "model": [...], "hold": [...], "windows": n}``.
+    """
+    index = TrajectoryIndex.from_data(data)
+    n = index.num_transitions
+    start = torch.arange(n)
+    valid = start + horizon - 1 <= index.end_of
+    starts = start[valid]
+    if starts.numel() == 0:
+        raise ValueError(f"open_loop_error: no episode of the data has {horizon} steps (horizon={horizon})")
+    if starts.numel() > max_windows:
+        g = torch.Generator().manual_seed(int(seed))
+        starts = starts[torch.randperm(starts.numel(), generator=g)[:max_windows]].sort().values
+    steps = starts.unsqueeze(1) + torch.arange(horizon)  # [W, H]
+    device = model.obs_loc.device
+    obs = data["observation"][starts].to(device).float()
+    actions = data["action"][steps].to(device).float()
+    target = data["next", "observation"][steps].to(device).float()
+    pred = model.rollout(obs, actions)
+    scale = model.obs_scale
+    err_model = ((pred - target) / scale).pow(2).mean((0, 2))
+    err_hold = ((obs.unsqueeze(1) - target) / scale).pow(2).mean((0, 2))
+    return {"k": list(range(1, horizon + 1)), "model": [float(x) for x in err_model.cpu()],
+            "hold": [float(x) for x in err_hold.cpu()], "windows": int(starts.numel())}
+
+
+def train_dynamics(data: TensorDictBase, config: Optional[DynamicsConfig] = None, *, progress: bool = True,
+                   device=None, log_every: int = 1000):
+    """Train a :class:`~torchrl_defog.modules.DynamicsModel` on ``data`` (a flat TED dataset).
+
+    Returns ``(model, report)``: the trained model (eval mode) and a plain-data report with the
+    config, the final training loss, the one-step error on the held-out episodes during training
+    (``"val_curve"``: ``[(step, mse)]``), the open-loop error (:func:`open_loop_error`), the
+    sizes of the split and the CPU seconds it took.
+
+    Examples:
+        >>> import tempfile
+        >>> from torchrl_defog.data import load_dataset
+        >>> from torchrl_defog.datasets import generate_dataset
+        >>> from torchrl_defog.trainers.dynamics import DynamicsConfig, train_dynamics
+        >>> data = load_dataset(generate_dataset("hopper", "random", steps=400, out=tempfile.mkdtemp()))
+        >>> model, report = train_dynamics(data, DynamicsConfig(hidden=32, depth=2, steps=50, horizon=5),
+        ...                                progress=False)
+        >>> report["open_loop"]["k"]
+        [1, 2, 3, 4, 5]
+    """
+    cfg = config or DynamicsConfig()
+    c0, t0 = time.process_time(), time.perf_counter()
+    torch.manual_seed(cfg.seed)
+    train, held = split_episodes(data, cfg.holdout, cfg.seed)
+    obs_dim, act_dim = int(data["observation"].shape[-1]), int(data["action"].shape[-1])
+    model = DynamicsModel(obs_dim, act_dim, hidden=cfg.hidden, depth=cfg.depth, ensemble_size=cfg.ensemble_size,
+                          predict_reward=cfg.predict_reward)
+    reward = train.get(("next", "reward")) if cfg.predict_reward else None
+    model.set_normalisation(train["observation"], train["next", "observation"], reward)
+    device = torch.device(device or "cpu")
+    model = model.to(device)
+    rb = make_transition_buffer(train.select("observation", "action", "episode", ("next", "observation"),
+                                             ("next", "reward"), ("next", "done"), strict=False),
+                                batch_size=cfg.batch_size, seed=cfg.seed, device=device)
+    loss_fn = DynamicsLoss(model)
+    optim = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    held_dev = held.to(device)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=cfg.steps, desc="dynamics", unit="step", dynamic_ncols=True)
+    curve, last = [], float("nan")
+    model.train()
+    for step in range(1, cfg.steps + 1):
+        losses = loss_fn(rb.sample())
+        loss = sum(losses.values())
+        optim.zero_grad(set_to_none=True)
+        loss.backward()
+        optim.step()
+        if step % log_every == 0 or step == cfg.steps:
+            last = float(loss.detach())
+            with torch.no_grad():
+                val = float(loss_fn(held_dev)["loss_dynamics"])
+            curve.append((step, val))
+            if bar is not None:
+                bar.set_postfix(loss=f"{last:.4f}", val=f"{val:.4f}")
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    model.eval()
+    report = {
+        "config": asdict(cfg), "train_loss": last, "val_curve": curve,
+        "open_loop": open_loop_error(model, held, horizon=cfg.horizon, seed=cfg.seed),
+        "train_transitions": int(train.shape[0]), "heldout_transitions": int(held.shape[0]),
+        "cpu_s": round(time.process_time() - c0, 1), "wall_s": round(time.perf_counter() - t0, 1),
+    }
+    return model, report
