@@ -1,0 +1,227 @@
+"""The report of the predicted-frame agents (benchmarks/predicted.py): tables, claims, the rule, a figure.
+
+Built from the files git keeps under ``results/base/predicted/`` (each setting and seed's
+``config.json``, ``timing.json``, ``dyn/dynamics.json`` and ``sweeps/*.json``), so it rebuilds
+on a clean clone: ``python benchmarks/predicted.py --report``.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import predicted as P
+import results as grid
+
+HIGHLIGHT = (0.0, 0.5, 0.8, 0.9)
+
+
+def _is_bernoulli(condition) -> bool:
+    try:
+        float(condition)
+        return True
+    except (TypeError, ValueError):
+        return False
+
+
+def seed_dirs(out: Path) -> list:
+    return sorted(p for p in Path(out).glob("*/seed*") if (p / "config.json").is_file())
+
+
+def load_rows(out: Path) -> list:
+    """Per-seed summary rows of every sweep, ``env`` the setting, ``bursty`` for Markov conditions."""
+    from torchrl_defog.eval import DropRateSweep
+
+    rows = []
+    for sd in seed_dirs(out):
+        cfg = json.loads((sd / "config.json").read_text())
+        for js in sorted((sd / "sweeps").glob("*.json")):
+            for r in DropRateSweep.from_json(js).summary():
+                rows.append({**r, "env": cfg["setting"], "seed": int(cfg["seed"]),
+                             "bursty": not _is_bernoulli(r["condition"])})
+    return rows
+
+
+def _fmt(v) -> str:
+    return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.1f}"
+
+
+def _mean(vals):
+    vals = [v for v in vals if v is not None]
+    return sum(vals) / len(vals) if vals else None
+
+
+def _by(agg):
+    return {(r["env"], r["agent"], r["condition"]): r for r in agg}
+
+
+def open_loop_table(out: Path, settings) -> list:
+    ks = (1, 5, 10, 20)
+    lines = ["| setting | seeds | " + " | ".join(f"k={k} model / hold" for k in ks) + " | predictor CPU s |",
+             "|---|---|" + "---|" * (len(ks) + 1)]
+    for s in settings:
+        reports = [json.loads(p.read_text()) for p in sorted(Path(out).glob(f"{s}/seed*/dyn/dynamics.json"))]
+        if not reports:
+            continue
+        cells = []
+        for k in ks:
+            m = _mean([r["open_loop"]["model"][k - 1] for r in reports if len(r["open_loop"]["k"]) >= k])
+            h = _mean([r["open_loop"]["hold"][k - 1] for r in reports if len(r["open_loop"]["k"]) >= k])
+            cells.append(f"{m:.4f} / {h:.3f}" if m is not None else "n/a")
+        cpu = _mean([r["cpu_s"] for r in reports])
+        lines.append(f"| {s} | {len(reports)} | " + " | ".join(cells) + f" | {cpu:.0f} |")
+    return lines
+
+
+def score_table(agg, agg_b, settings, agents) -> list:
+    by, by_b = _by(agg), {}
+    for r in agg_b:
+        by_b.setdefault((r["env"], r["agent"]), []).append(r)
+    head = " | ".join(f"drop {d:g}" for d in HIGHLIGHT)
+    lines = [f"| setting | agent | seeds | {head} | mean 0-0.9 | bursty mean (0.2 / 0.5 / 0.8) |",
+             "|---|---|---|" + "---|" * (len(HIGHLIGHT) + 2)]
+    for s in settings:
+        for a in agents:
+            rows = [r for r in agg if r["env"] == s and r["agent"] == a]
+            if not rows:
+                continue
+            cells = [_fmt(by[(s, a, f"{d:g}")]["normalized_mean"]) if (s, a, f"{d:g}") in by else "n/a"
+                     for d in HIGHLIGHT]
+            bursty = sorted(by_b.get((s, a), []), key=lambda r: r["drop_rate"])
+            b_mean = _mean([r["normalized_mean"] for r in bursty])
+            b_cells = " / ".join(_fmt(r["normalized_mean"]) for r in bursty)
+            lines.append(f"| {s} | {a} | {max(r['seeds'] for r in rows)} | " + " | ".join(cells)
+                         + f" | {_fmt(grid._mean_over_rates(agg, s, a))} | {_fmt(b_mean)} ({b_cells}) |")
+    return lines
+
+
+def claims_table(agg, settings, agents) -> list:
+    lines = ["| setting | " + " | ".join(f"{a}: 1 / 2" for a in agents) + " |", "|---|" + "---|" * len(agents)]
+    cell = lambda ok: "PASS" if ok else "FAIL" if ok is not None else "n/a"  # noqa: E731
+    for s in settings:
+        cells = []
+        for a in agents:
+            c = grid.claims(agg, s, defog=a, main=a)
+            cells.append(f"{cell(c[0][1])} / {cell(c[1][1])} ({c[1][2]})")
+        lines.append(f"| {s} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def cost_table(out: Path, settings) -> list:
+    lines = ["| setting | seeds | predictor | DeFog on predicted fills (train) | grid runs remade (DT + DeFog + "
+             "TD3+BC) | one sweep, held frame / predicted (mean) |", "|---|---|---|---|---|---|"]
+    for s in settings:
+        ts = [json.loads(p.read_text()) for p in sorted(Path(out).glob(f"{s}/seed*/timing.json"))]
+        if not ts:
+            continue
+        remade = _mean([sum(t.get(f"{r}_remade_cpu_s", 0.0) for r in P.GRID_RUNS) for t in ts])
+        held = _mean([t.get(f"sweep_cpu_s/{a}") for t in ts for a, v in P.AGENTS.items() if v[2] is None])
+        pred = _mean([t.get(f"sweep_cpu_s/{a}") for t in ts for a, v in P.AGENTS.items() if v[2] is not None])
+        lines.append(f"| {s} | {len(ts)} | {_fmt(_mean([t.get('dyn_cpu_s') for t in ts]))} | "
+                     f"{_fmt(_mean([t.get('defog_pred_train_cpu_s') for t in ts]))} | {_fmt(remade)} | "
+                     f"{_fmt(held)} / {_fmt(pred)} |")
+    return lines
+
+
+def same_as_grid(rows, grid_out: Path) -> list:
+    """The as-is agents' Bernoulli means here against the grid's own sweeps of the same runs."""
+    checked, differ = 0, []
+    mine = {(r["env"], r["seed"], r["agent"], r["condition"]): r["return_mean"] for r in rows if not r["bursty"]}
+    for (s, seed, a, cond), v in mine.items():
+        run = P.AGENTS[a][0] if a in P.AGENTS and P.AGENTS[a][2] is None else None
+        if run is None:
+            continue
+        path = grid.sweep_path(grid_out, s, seed, run, a)
+        if not path.is_file():
+            continue
+        from torchrl_defog.eval import DropRateSweep
+
+        ref = {r["condition"]: r["return_mean"] for r in DropRateSweep.from_json(path).summary()}
+        if cond in ref:
+            checked += 1
+            if abs(ref[cond] - v) > 1e-6 * max(1.0, abs(v)):
+                differ.append(f"{s} seed {seed} {a} at {cond}: {v:.1f} here, {ref[cond]:.1f} in the grid")
+    return [f"Of {checked} (setting, seed, agent, rate) means of the held-frame agents, {checked - len(differ)} equal "
+            "the grid's own sweeps of the same runs" + (": " + "; ".join(differ[:5]) if differ else ".")]
+
+
+def write_report(out: Path, grid_out: Path = Path("results/base")) -> Path:
+    from torchrl_defog.eval import aggregate_seeds, plot_drop_grid
+
+    out = Path(out)
+    rows = load_rows(out)
+    if not rows:
+        raise SystemExit(f"no sweeps under {out}: run python benchmarks/predicted.py first")
+    agg = aggregate_seeds([r for r in rows if not r["bursty"]])
+    agg_b = aggregate_seeds([r for r in rows if r["bursty"]])
+    all9 = [f"{e}-{lv}" for e in grid.ENVS for lv in grid.LEVELS]
+    settings = [s for s in all9 if any(r["env"] == s for r in agg)]
+    agents = [a for a in P.AGENTS if any(r["agent"] == a for r in agg)]
+    fig = plot_drop_grid(agg, out / "predicted_grid.png", panels=settings, agents=agents,
+                         title="predicted lost frames: return versus test drop rate (base, mean ± s.e. over seeds)")
+    means = {a: _mean([grid._mean_over_rates(agg, s, a) for s in settings]) for a in agents}
+    best = max((a for a in agents if a != "DeFog"), key=lambda a: means[a] if means[a] is not None else -1e9)
+    verdict, decision = grid.default_verdict(agg, all9, agent=best, label=best)
+    ts = [json.loads((sd / "timing.json").read_text()) for sd in seed_dirs(out) if (sd / "timing.json").is_file()]
+    codes, cpus = sorted({t.get("code", "?") for t in ts}), sorted({t.get("cpu", "?") for t in ts})
+    dev = [s for s in settings if s in P.DEV_SETTINGS]
+    lines = [
+        "# Predicted lost frames: a learned dynamics model fills the frames the link loses",
+        "",
+        "How it was produced: `python benchmarks/predicted.py` (then `--report`), `base` presets, the package's",
+        "own datasets, 10 evaluation episodes per test condition and seed, the same episode seeds and drop",
+        f"draws for every agent (evaluation seed 1000 + seed). Code {', '.join(codes)}; CPU {', '.join(cpus)}; one",
+        "torch thread per run. D4RL-normalised scores, mean over seeds. The predictor's recipe",
+        f"({', '.join(f'{k}={v}' for k, v in P.DYNAMICS.items())}) was fixed on the development settings",
+        f"{', '.join(P.DEV_SETTINGS)}, named before any run; the other settings run it without retuning.",
+        f"Settings with runs: {', '.join(settings)} (development: {', '.join(dev) or 'none'}).",
+        "",
+        "Agents (what each sees on a lost frame): the held-frame agents (DT, DeFog, TD3+BC) the last delivered",
+        "frame; `+ predictor` the same checkpoints with `PredictedFrameTransform` at test time, the frame",
+        "predicted from the last delivered one through the actions sent since, the return-to-go held;",
+        "`DeFog + predictor` gives the predicted frame span 0, `(span kept)` the true drop span;",
+        "`DeFog, predicted fills` is trained on windows whose dropped frames are the model's rollouts",
+        "through the dataset's actions (spans kept) and tested with the predictor, spans kept.",
+        "",
+        f"![return versus drop rate]({fig.name})",
+        "",
+        "## Scores",
+        "",
+        "Bursty: Markov drops with a mean burst of 10 frames, stationary drop rate 0.2, 0.5 and 0.8.",
+        "",
+        *score_table(agg, agg_b, settings, agents),
+        "",
+        "## The paper's claims with each agent in DeFog's place",
+        "",
+        "1: the agent at drop 0 within 10% of DT at 0 (or above). 2: the agent keeps >= 70% of its drop-0",
+        "score at 0.8 while DT keeps <= 40%.",
+        "",
+        *claims_table(agg, settings, agents),
+        "",
+        "## The default, by rule",
+        "",
+        f"The agent with the best mean over test rates and settings (DeFog aside) is `{best}` "
+        f"({_fmt(means[best])}; DeFog {_fmt(means.get('DeFog'))}). It becomes the quickstart's agent if it",
+        "beats DeFog on the mean over test rates on at least 6 of 9 settings and loses claim 1 on none where",
+        "DeFog holds it.",
+        "",
+        *verdict,
+        "",
+        "## The predictor: open-loop error on held-out episodes",
+        "",
+        "Mean squared error per feature in units of the dataset's standard deviation, k steps after the",
+        "last delivered frame, rolled through the true actions; `hold` is the error of the held frame.",
+        "",
+        *open_loop_table(out, settings),
+        "",
+        "## Cost (CPU seconds per run, mean over seeds)",
+        "",
+        *cost_table(out, settings),
+        "",
+        *same_as_grid(rows, grid_out),
+        "",
+    ]
+    (out / "RESULTS.md").write_text("\n".join(lines))
+    (out / "summary.json").write_text(json.dumps({"bernoulli": agg, "bursty": agg_b, "decision": decision,
+                                                  "best": best}, indent=1))
+    return out / "RESULTS.md"
