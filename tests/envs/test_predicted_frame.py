@@ -130,3 +130,11 @@ def test_bad_arguments():
         PredictedFrameTransform(torch.nn.Linear(2, 2))
     with pytest.raises(ValueError, match="has none: train it with predict_reward=True"):
         PredictedFrameTransform(random_model(), return_to_go_key="return_to_go")
+
+
+def test_float64_env_frames_are_predicted_in_float32_and_returned_in_float64():
+    base = CountingEnv(lengths=[9, 9], batch_size=(2,), dtype=torch.float64)
+    env = TransformedEnv(base, Compose(FrameDropTransform(0.6, seed=3), PredictedFrameTransform(counting_model())))
+    data = env.rollout(8, ramp_policy, break_when_any_done=False)
+    assert data["next", "observation"].dtype == torch.float64 and data["next", "frame_dropped"].any()
+    assert torch.equal(data["next", "observation"].float(), -data["next", "nested", "neg"])

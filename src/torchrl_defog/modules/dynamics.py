@@ -157,8 +157,11 @@ class DynamicsModel(TensorDictModuleBase):
 
     def predict(self, observation: torch.Tensor, action: torch.Tensor):
         """``(next observation, spread, reward or None)`` of one step; ``[*batch, D]`` each
-        (the reward ``[*batch, 1]``). With one member the spread is zeros."""
+        (the reward ``[*batch, 1]``), in the observation's dtype (a float64 env's frames are
+        computed in the model's float32). With one member the spread is zeros."""
         self._check_shapes(observation, action)
+        dtype = observation.dtype  # computed in the model's dtype, returned in the input's
+        observation = observation.to(self.obs_loc.dtype)
         out = self.members(observation, action)
         d = self.observation_dim
         nxt = observation + out[..., :d] * self.delta_scale + self.delta_loc  # [E, *batch, D]
@@ -166,8 +169,8 @@ class DynamicsModel(TensorDictModuleBase):
         spread = nxt.std(0, correction=0) if self.ensemble_size > 1 else torch.zeros_like(mean)
         reward = None
         if self.predict_reward:
-            reward = out[..., d:].mean(0) * self.reward_scale + self.reward_loc
-        return mean, spread, reward
+            reward = (out[..., d:].mean(0) * self.reward_scale + self.reward_loc).to(dtype)
+        return mean.to(dtype), spread.to(dtype), reward
 
     def rollout(self, observation: torch.Tensor, actions: torch.Tensor, *, return_rewards: bool = False):
         """Open loop: the frames after each of ``actions`` (``[*batch, k, A]``) from ``observation``
