@@ -41,6 +41,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--download", action="store_true",
                    help="fetch a checkpoint's Minari dataset from the server when it is not on this machine "
                         "(to normalise with its reference returns)")
+    p.add_argument("--predictor", default=None, metavar="DYNAMICS_PT",
+                   help="fill lost frames with this dynamics model (`defog dynamics`): PredictedFrameTransform "
+                        "after the frame-drop transform")
+    p.add_argument("--zero-span", action="store_true",
+                   help="with --predictor: give a predicted frame drop span 0 (default: the true span)")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -158,13 +163,22 @@ def reference_scores(agent, env: str, *, download: bool = False):
 
 def evaluate_checkpoints(specs, *, drop_rates, episodes, max_steps, seed, target_return, out, progress=True,
                          markov=None, env=None, workers=None, device="cpu", download=False, random_rates=(),
-                         exploration_type="deterministic"):
+                         exploration_type="deterministic", predictor=None, zero_span=False):
     from ..agents import load_agent
     from .plot import plot_drop_curves
     from .sweep import evaluate_drop_rates
 
     out = Path(out)
     sweeps = []
+    fill_transform = None
+    if predictor is not None:
+        from ..envs import PredictedFrameTransform
+        from ..modules import DynamicsModel
+
+        model = DynamicsModel.from_checkpoint(predictor)
+        fill_transform = lambda: PredictedFrameTransform(model, zero_span=zero_span)  # noqa: E731
+    elif zero_span:
+        raise ValueError("--zero-span sets the span of predicted frames: it needs --predictor")
     for spec in specs:
         name, _, path = spec.rpartition("=")
         agent = load_agent(path, name=name or None)
@@ -185,6 +199,7 @@ def evaluate_checkpoints(specs, *, drop_rates, episodes, max_steps, seed, target
             agent.inference, agent_env, drop_rates=conds, episodes=episodes, seed=seed,
             target_return=target_return or agent.cfg.target_return, max_steps=max_steps,
             agent=agent.name, progress=progress, workers=workers, reference=ref, exploration_type=exploration_type,
+            fill_transform=fill_transform,
         )
         sweep.train_process = agent.train_process
         stem = agent.name.replace("/", "_")
@@ -207,6 +222,7 @@ def run(args: argparse.Namespace) -> int:
             progress=not args.no_progress, markov=None if args.markov is None else float(args.markov),
             env=args.env, workers=args.workers, device=args.device, download=args.download,
             random_rates=parse_random_rates(args.random_rate), exploration_type=args.exploration_type,
+            predictor=args.predictor, zero_span=args.zero_span,
         )
     except (ValueError, FileNotFoundError, DownloadError) as err:
         print(f"defog eval: error: {err}", file=sys.stderr)
