@@ -136,3 +136,31 @@ def test_a_defog_run_trains_on_predicted_fills(tiny_dataset_root, tmp_path):
     dt = get_preset("tiny", dataset_root=str(tiny_dataset_root), logger="none", method="dt", predictor=str(path))
     with pytest.raises(ValueError, match="predictor"):
         train_run(dt, tmp_path / "dt", progress=False)
+
+
+def test_an_interrupted_stage_resumes_to_the_uninterrupted_weights(tmp_path, monkeypatch):
+    data = linear_data()
+    cfg = DynamicsConfig(hidden=16, depth=1, steps=40, horizon=5, holdout=0.25)
+    straight, _ = train_dynamics(data, cfg, progress=False, log_every=10)
+    calls = {"n": 0}
+    forward = DynamicsLoss.forward
+
+    def interrupted(self, td):
+        calls["n"] += 1
+        if calls["n"] == 23:
+            raise KeyboardInterrupt
+        return forward(self, td)
+
+    ck = tmp_path / "stage.pt"
+    monkeypatch.setattr(DynamicsLoss, "forward", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        train_dynamics(data, cfg, progress=False, log_every=10, checkpoint=ck, save_every=5)
+    monkeypatch.setattr(DynamicsLoss, "forward", forward)
+    assert ck.exists()
+    with pytest.raises(CheckpointError, match="another config"):
+        train_dynamics(data, DynamicsConfig(hidden=16, depth=1, steps=41, horizon=5, holdout=0.25),
+                       progress=False, checkpoint=ck)
+    resumed, report = train_dynamics(data, cfg, progress=False, log_every=10, checkpoint=ck)
+    assert report["resumed_at"] == 20 and not ck.exists()  # val steps (every 10th) call the loss too
+    for (k, a), b in zip(straight.state_dict().items(), resumed.state_dict().values()):
+        assert torch.equal(a, b), k

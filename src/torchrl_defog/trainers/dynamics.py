@@ -14,12 +14,15 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass, fields
+from pathlib import Path
 from typing import Optional
 
 import torch
 from tensordict import TensorDictBase
 
 from ..data import TrajectoryIndex, make_transition_buffer
+from ..errors import CheckpointError
+from ..io import load_checkpoint, save_checkpoint
 from ..modules.dynamics import DynamicsModel
 from ..objectives.dynamics import DynamicsLoss
 
@@ -123,13 +126,19 @@ def open_loop_error(model: DynamicsModel, data: TensorDictBase, *, horizon: int 
 
 
 def train_dynamics(data: TensorDictBase, config: Optional[DynamicsConfig] = None, *, progress: bool = True,
-                   device=None, log_every: int = 1000):
+                   device=None, log_every: int = 1000, checkpoint=None, save_every: int = 2000):
     """Train a :class:`~torchrl_defog.modules.DynamicsModel` on ``data`` (a flat TED dataset).
 
     Returns ``(model, report)``: the trained model (eval mode) and a plain-data report with the
     config, the final training loss, the one-step error on the held-out episodes during training
     (``"val_curve"``: ``[(step, mse)]``), the open-loop error (:func:`open_loop_error`), the
     sizes of the split and the CPU seconds it took.
+
+    With ``checkpoint`` (a path), the stage is resumable: every ``save_every`` steps and when it
+    is interrupted (Ctrl-C, SIGTERM: any ``KeyboardInterrupt``) it writes the model, the
+    optimiser, the sampler and the RNG there (atomically, weights-only) and re-raises; a later
+    call with the same path and config continues from it and ends with the same weights as an
+    uninterrupted run. The file is removed when the stage finishes.
 
     Examples:
         >>> import tempfile
@@ -164,30 +173,76 @@ def train_dynamics(data: TensorDictBase, config: Optional[DynamicsConfig] = None
         from tqdm.auto import tqdm
 
         bar = tqdm(total=cfg.steps, desc="dynamics", unit="step", dynamic_ncols=True)
-    curve, last = [], float("nan")
-    model.train()
-    for step in range(1, cfg.steps + 1):
-        losses = loss_fn(rb.sample())
-        loss = sum(losses.values())
-        optim.zero_grad(set_to_none=True)
-        loss.backward()
-        optim.step()
-        if step % log_every == 0 or step == cfg.steps:
-            last = float(loss.detach())
-            with torch.no_grad():
-                val = float(loss_fn(held_dev)["loss_dynamics"])
-            curve.append((step, val))
-            if bar is not None:
-                bar.set_postfix(loss=f"{last:.4f}", val=f"{val:.4f}")
+    curve, last, done, cpu_before = [], float("nan"), 0, 0.0
+    state = _load_state(checkpoint, cfg)
+    if state is not None:
+        model.load_state_dict(state["model"])
+        optim.load_state_dict(state["optim"])
+        rb.sampler.load_state_dict(state["sampler"])
+        torch.set_rng_state(state["rng"])
+        curve, last, done, cpu_before = [tuple(x) for x in state["curve"]], state["last"], state["step"], state["cpu_s"]
         if bar is not None:
-            bar.update(1)
-    if bar is not None:
-        bar.close()
+            bar.update(done)
+
+    def save(step, sampler_state):
+        if checkpoint is not None:
+            save_checkpoint(checkpoint, {
+                "kind": "torchrl_defog.dynamics_stage", "config": asdict(cfg), "step": step,
+                "model": model.state_dict(), "optim": optim.state_dict(), "sampler": sampler_state,
+                "rng": torch.get_rng_state(), "curve": [list(x) for x in curve], "last": last,
+                "cpu_s": cpu_before + time.process_time() - c0})
+
+    model.train()
+    completed, current, before = done, done, None
+    try:
+        for step in range(done + 1, cfg.steps + 1):
+            current = step
+            before = rb.sampler.state_dict() if checkpoint is not None else None  # this step's draw undone
+            losses = loss_fn(rb.sample())
+            loss = sum(losses.values())
+            optim.zero_grad(set_to_none=True)
+            loss.backward()
+            optim.step()
+            completed = step
+            if step % log_every == 0 or step == cfg.steps:
+                last = float(loss.detach())
+                with torch.no_grad():
+                    val = float(loss_fn(held_dev)["loss_dynamics"])
+                curve.append((step, val))
+                if bar is not None:
+                    bar.set_postfix(loss=f"{last:.4f}", val=f"{val:.4f}")
+            if bar is not None:
+                bar.update(1)
+            if step % save_every == 0 and step < cfg.steps:
+                save(step, rb.sampler.state_dict())
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: keep the finished steps (the one in flight is redone)
+        save(completed, before if completed < current else rb.sampler.state_dict())
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
     model.eval()
     report = {
         "config": asdict(cfg), "train_loss": last, "val_curve": curve,
         "open_loop": open_loop_error(model, held, horizon=cfg.horizon, seed=cfg.seed),
         "train_transitions": int(train.shape[0]), "heldout_transitions": int(held.shape[0]),
-        "cpu_s": round(time.process_time() - c0, 1), "wall_s": round(time.perf_counter() - t0, 1),
+        "cpu_s": round(cpu_before + time.process_time() - c0, 1), "wall_s": round(time.perf_counter() - t0, 1),
+        "resumed_at": done or None,
     }
+    if checkpoint is not None and Path(checkpoint).exists():
+        Path(checkpoint).unlink()
     return model, report
+
+
+def _load_state(checkpoint, cfg: DynamicsConfig):
+    """The saved stage of ``checkpoint`` (``None`` without one); refused when its config differs."""
+    if checkpoint is None or not Path(checkpoint).exists():
+        return None
+    state = load_checkpoint(checkpoint)
+    if state.get("kind") != "torchrl_defog.dynamics_stage":
+        raise CheckpointError(checkpoint, "is not a saved dynamics training stage")
+    if state["config"] != asdict(cfg):
+        diff = sorted(k for k in state["config"] if state["config"][k] != asdict(cfg).get(k))
+        raise CheckpointError(checkpoint, f"was saved with another config (differs in {diff}); "
+                                          "remove it to start over")
+    return state

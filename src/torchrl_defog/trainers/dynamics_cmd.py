@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from dataclasses import fields
 from pathlib import Path
 
@@ -21,6 +22,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, help="directory for dynamics.pt (weights-only) and dynamics.json")
     p.add_argument("--device", default="cpu", help="torch device to train on")
     p.add_argument("--num-threads", type=int, default=1, help="torch threads (0: torch's default, every core)")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     g = p.add_argument_group("model and training")
     for f in fields(DynamicsConfig):
@@ -53,10 +55,21 @@ def run(args: argparse.Namespace) -> int:
     cfg = DynamicsConfig(**{f.name: getattr(args, f"dyn_{f.name}") for f in fields(DynamicsConfig)})
     dataset = args.dataset or dataset_id_for(args.env, args.level)
     data = load_dataset(dataset, root=args.dataset_root)
-    model, report = train_dynamics(data, cfg, progress=not args.no_progress, device=args.device)
-    report["dataset"] = str(dataset)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    stage = out / "dynamics_checkpoint.pt"
+    if stage.exists() and not args.resume:
+        print(f"defog dynamics: error: {stage} holds an interrupted run: continue it with --resume, or remove it",
+              file=sys.stderr)
+        return 2
+    try:
+        model, report = train_dynamics(data, cfg, progress=not args.no_progress, device=args.device,
+                                       checkpoint=stage)
+    except KeyboardInterrupt:
+        print(f"defog dynamics: interrupted; saved {stage}; continue with the same command and --resume",
+              file=sys.stderr)
+        raise
+    report["dataset"] = str(dataset)
     model.save(out / "dynamics.pt", report=report)
     from ..io import atomic_write_text
 
