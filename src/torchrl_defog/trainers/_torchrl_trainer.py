@@ -5,7 +5,7 @@ The hooks of :mod:`torchrl_defog.trainers.hooks` register on either trainer: the
 ``Trainer`` (TorchRL's stages and call signatures: ``post_optim`` ops take no argument,
 ``process_optim_batch`` ops take and return the batch). This module is where the hooks read
 TorchRL's trainer beyond its public ``register_op`` / ``register_module`` (the package's own loop,
-which runs in TorchRL's, reads it in ``trainer._TorchRLLoop``).
+which runs in TorchRL's, reads it in ``_loop._TorchRLLoop``).
 """
 from __future__ import annotations
 

@@ -37,38 +37,15 @@ import time
 from typing import Callable, Dict, List, Optional
 
 import torch
-from tensordict import TensorDict, TensorDictBase
-from torchrl.trainers import OptimizationStepper, Trainer
+from tensordict import TensorDictBase
+
+from ._optim import StepLogs, make_optimizer, sum_losses, warmup_schedule
+from ._loop import TORCHRL_STAGES, _OfflineBatches, _takes_no_argument, _TorchRLLoop, _UpdateStepper
+from ._trainer_state import load_trainer_state, trainer_state
 
 __all__ = ["OfflineTrainer", "StepLogs", "make_optimizer", "warmup_schedule", "sum_losses"]
 
 STAGES = ("pre_step", "batch_process", "post_loss", "post_optim", "post_step", "end")
-#: TorchRL ``Trainer`` stages an offline step fires, with TorchRL's signatures (``post_optim``: ops
-#: that take no argument); TorchRL's ``post_loss`` / ``process_loss`` / ``optimizer`` stages belong
-#: to its default step, which the package's optimisation stepper replaces
-TORCHRL_STAGES = ("setup", "pre_optim_steps", "process_optim_batch", "post_optim", "post_optim_log",
-                  "post_steps", "pre_steps_log", "post_steps_log", "post_optim_complete_log", "pre_epoch",
-                  "post_epoch", "pre_epoch_log", "post_epoch_log", "shutdown")
-
-
-def _takes_no_argument(op: Callable) -> bool:
-    """Whether ``op`` can be called with no argument (TorchRL's ``post_optim`` signature)."""
-    import inspect
-
-    try:
-        params = inspect.signature(op).parameters.values()
-    except (TypeError, ValueError):
-        return False
-    return all(p.default is not p.empty or p.kind in (p.VAR_POSITIONAL, p.VAR_KEYWORD) for p in params)
-
-
-def sum_losses(loss_td: TensorDictBase) -> torch.Tensor:
-    """Sum of every ``loss`` / ``loss_*`` entry of a TorchRL loss output (``DTLoss`` returns
-    ``"loss"``, ``OnlineDTLoss`` ``"loss_log_likelihood"``, ``"loss_entropy"``, ...)."""
-    keys = [k for k in loss_td.keys() if isinstance(k, str) and (k == "loss" or k.startswith("loss_"))]
-    if not keys:
-        raise KeyError(f"loss output has no 'loss' / 'loss_*' entry; keys: {list(loss_td.keys())}")
-    return sum(loss_td.get(k) for k in keys)
 
 
 def _all_modules(root: torch.nn.Module):
@@ -84,122 +61,6 @@ def _all_modules(root: torch.nn.Module):
         yield module
         stack.extend(module.children())
         stack.extend(v for v in vars(module).values() if isinstance(v, torch.nn.Module))
-
-
-class StepLogs(dict):
-    """The scalars of one training step, kept as (device) tensors until they are read.
-
-    Reading a value (``logs["loss"]``, ``items()``, ``values()``, ``get``) converts it to a
-    Python float, which is the only point where a device value is copied to the host: the
-    training loop itself never waits for the device, hooks that log every ``n`` steps pay for
-    the copy every ``n`` steps.
-    """
-
-    def __getitem__(self, key):
-        value = super().__getitem__(key)
-        return float(value) if isinstance(value, torch.Tensor) else value
-
-    def get(self, key, default=None):
-        return self[key] if key in self else default
-
-    def items(self):
-        return [(k, self[k]) for k in self]
-
-    def values(self):
-        return [self[k] for k in self]
-
-    def to_dict(self) -> Dict[str, float]:
-        return dict(self.items())
-
-
-def make_optimizer(
-    loss_module: torch.nn.Module,
-    *,
-    lr: float,
-    weight_decay: float,
-    params: Optional[List[torch.nn.Parameter]] = None,
-    fused: Optional[bool] = None,
-) -> torch.optim.Optimizer:
-    """AdamW over ``params`` (default: every trainable parameter of ``loss_module``).
-
-    A learned entropy temperature (``log_alpha`` of ``OnlineDTLoss``) gets no weight decay.
-    ``fused`` (default: where the parameters' device supports it: CPU and CUDA) uses torch's
-    fused AdamW kernel (one kernel for all parameters instead of a dozen ops per tensor).
-    """
-    if params is None:
-        params = [p for p in loss_module.parameters() if p.requires_grad]
-    params = list(params)
-    if not params:
-        raise ValueError("no trainable parameters to optimise")
-    no_decay_ids = {id(p) for n, p in loss_module.named_parameters() if n.endswith("log_alpha")}
-    decay = [p for p in params if id(p) not in no_decay_ids]
-    no_decay = [p for p in params if id(p) in no_decay_ids]
-    groups = [{"params": decay, "weight_decay": weight_decay}]
-    if no_decay:
-        groups.append({"params": no_decay, "weight_decay": 0.0})
-    if fused is None:
-        fused = all(p.device.type in ("cpu", "cuda") and p.is_floating_point() for p in params)
-    return torch.optim.AdamW(groups, lr=lr, fused=bool(fused))
-
-
-def warmup_schedule(optimizer: torch.optim.Optimizer, warmup_steps: int):
-    """Linear warm-up over ``warmup_steps`` then constant (the paper's schedule)."""
-    warmup = max(int(warmup_steps), 0)
-    return torch.optim.lr_scheduler.LambdaLR(
-        optimizer, lambda s: 1.0 if warmup == 0 else min((s + 1) / warmup, 1.0)
-    )
-
-
-_MASK_KEY = ("collector", "mask")
-
-
-class _OfflineBatches:
-    """The loop's data source, in the pattern of TorchRL's ``OfflinePretrainingCollector``: one
-    batch per step (:meth:`OfflineTrainer.next_batch`) until the trainer has run its steps or a
-    stop was requested."""
-
-    init_random_frames = 0
-
-    def __init__(self, trainer: "OfflineTrainer"):
-        self.trainer = trainer
-        self.count = 0  # batches yielded: TorchRL's collected frames, offline
-
-    def __iter__(self):
-        tr = self.trainer
-        while tr.step < tr.total_steps and not tr._stop_training:
-            batch = tr._optim_batch = tr.next_batch()
-            self.count += 1
-            # TORCHRL WORKAROUND: Trainer.train counts a collected batch's frames as
-            # ``batch["collector", "mask"].sum().item()``, a device sync per step when the buffer
-            # samples on an accelerator; the per-batch stages get the batch without its padding
-            # mask, the optimisation step the whole batch (the first process_optim_batch op)
-            yield batch.exclude(_MASK_KEY) if _MASK_KEY in batch.keys(True) else batch
-
-    def shutdown(self) -> None:
-        pass
-
-
-class _UpdateStepper(OptimizationStepper):
-    """TorchRL's optimisation step filled with :meth:`OfflineTrainer.update`; returns the step's
-    scalars as TorchRL's steppers do (a TensorDict, for the ``post_optim_complete_log`` ops)."""
-
-    def __init__(self, trainer: "OfflineTrainer"):
-        self.owner = trainer
-
-    def step(self, trainer, sub_batch: TensorDictBase) -> TensorDictBase:
-        logs = self.owner._step_logs = self.owner.update(sub_batch)
-        return TensorDict({k: v for k, v in dict.items(logs) if isinstance(v, torch.Tensor)}, [])
-
-
-class _TorchRLLoop(Trainer):
-    """TorchRL's ``Trainer``, running the steps of an :class:`OfflineTrainer`."""
-
-    def _pre_steps_log_hook(self, batch: TensorDictBase) -> None:
-        # TORCHRL WORKAROUND: Trainer.train adds the collected batch's numel to collected_frames;
-        # offline a collected batch is one step, so the count is the batches drawn (fixed here,
-        # the first point after the count where an op can read it)
-        self.collected_frames = self.collector.count
-        super()._pre_steps_log_hook(batch)
 
 
 class OfflineTrainer:
@@ -567,45 +428,10 @@ class OfflineTrainer:
                 bar.set_postfix(stage=self.stage, loss=f"{logs['loss']:.4f}", it_s=f"{logs['steps_per_s']:.1f}",
                                 refresh=False)
 
-    # -- state ----------------------------------------------------------------------------
     def state_dict(self) -> dict:
-        # Only the sampler's state (drop mask, RNG, counters): the storage is the dataset itself.
-        sampler = getattr(self.replay_buffer, "_sampler", None)
-        modules = self._torchrl_modules()
-        return {
-            "step": self.step,
-            "stage": self.stage,
-            "loss_module": self.loss_module.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
-            "scheduler": None if self.scheduler is None else self.scheduler.state_dict(),
-            "sampler": sampler.state_dict() if sampler is not None and hasattr(sampler, "state_dict") else None,
-            # a hook without state is None (TorchRL's hooks give {}; checkpoints stay as they were)
-            "hooks": [(h.state_dict() or None) if hasattr(h, "state_dict") else None for h in self._hooks],
-            "rng": {"torch": torch.get_rng_state()},
-            **({"modules": {name: m.state_dict() for name, m in modules.items()}} if modules else {}),
-        }
+        """The trainer's checkpoint state (see :mod:`._trainer_state`)."""
+        return trainer_state(self)
 
     def load_state_dict(self, state: dict) -> None:
-        self.step = int(state["step"])
-        self.stage = state.get("stage", "main")
-        self.loss_module.load_state_dict(state["loss_module"])
-        for hook, hstate in zip(self._hooks, state.get("hooks", [])):
-            if hstate is not None and hasattr(hook, "load_state_dict"):
-                hook.load_state_dict(hstate)
-        # hooks re-establish stage-dependent structure (frozen trunk, new optimiser) first
-        for hook in self._hooks:
-            if hasattr(hook, "on_load"):
-                hook.on_load(self)
-        self.optimizer.load_state_dict(state["optimizer"])
-        if self.scheduler is not None and state.get("scheduler") is not None:
-            self.scheduler.load_state_dict(state["scheduler"])
-        sampler = getattr(self.replay_buffer, "_sampler", None)
-        if state.get("sampler") is not None and sampler is not None:
-            sampler.load_state_dict(state["sampler"])
-        torch.set_rng_state(state["rng"]["torch"])
-        modules = self._torchrl_modules()
-        for name, mstate in state.get("modules", {}).items():
-            if name not in modules:
-                raise KeyError(f"the checkpoint holds the state of TorchRL component {name!r}, which this trainer "
-                               f"has not registered (registered: {sorted(modules)})")
-            modules[name].load_state_dict(mstate)
+        """Resume from :meth:`state_dict`'s output (hooks re-establish their stage first)."""
+        load_trainer_state(self, state)
