@@ -37,6 +37,9 @@ class _Collector:
     def load_state_dict(self, state):
         pass
 
+    def update_policy_weights_(self, *args, **kwargs):  # TorchRL's load_from_file syncs the policy
+        pass
+
 
 class _Logger:
     def __init__(self):
@@ -46,16 +49,16 @@ class _Logger:
         self.scalars.append((name, float(value), step))
 
 
-def _parts(root, seed=0):
+def _parts(root, seed=0, dropout=0.0):
     torch.manual_seed(seed)
     data = load_dataset(root / "defog" / "hopper" / "medium-v0")
     rb = make_defog_buffer(data, context_len=5, batch_size=8, drop_rate=0.5, update_interval=3, seed=seed)
     cfg = DeFogActor.default_config()
     cfg.n_embd, cfg.n_layer, cfg.n_head, cfg.n_inner = 16, 1, 1, 32
     net = DeFogActor(11, 3, cfg, max_drop_span=16)
-    for m in net.modules():  # TorchRL's Trainer state holds no global RNG: exact resumes need no dropout
+    for m in net.modules():  # TorchRL's legacy trainer state holds no global RNG: exact there without dropout
         if isinstance(m, torch.nn.Dropout):
-            m.p = 0.0
+            m.p = dropout
     policy = make_defog_policy(net)
     loss = DTLoss(policy)
     return rb, net, policy, loss
@@ -115,25 +118,88 @@ def test_freeze_trunk_and_refresh_on_torchrl_trainer(tiny_dataset_root):
     assert any("drop_span" not in k and "action_layer" not in k for k in before)
 
 
-def test_resume_through_torchrl_state_is_exact(tiny_dataset_root):
-    def run(steps, state=None):
-        rb, net, policy, loss = _parts(tiny_dataset_root)
-        trainer = _trainer(rb, loss, steps=steps)
-        for h in _hooks(rb, policy):
-            h.register(trainer)
-        if state is not None:
-            trainer.load_state_dict(state)
-        trainer.train()
-        return trainer, net
+#: (how the run is saved and resumed, dropout): the package's CheckpointHook and TorchRL's
+#: Checkpoint keep the global RNG (exact with dropout), TorchRL's legacy state_dict does not
+RESUME_PATHS = [("defog_checkpoint_hook", 0.1), ("torchrl_save_trainer", 0.0), ("torchrl_checkpoint", 0.1),
+                ("torchrl_checkpoint_load", 0.1), ("torchrl_checkpoint_archive", 0.1)]
 
-    ref_trainer, ref = run(8)
-    part, _ = run(6)
-    state = copy.deepcopy(part.state_dict())
-    assert state["freeze_trunk"]["switched"]
-    resumed, net = run(8, state)
-    assert resumed._optim_count == 8
-    for (k, a), b in zip(ref.named_parameters(), net.parameters()):
+
+def _resume_run(root, tmp_path, path, dropout, steps, resume=False):
+    """A run of ``steps`` optimisation steps saved through ``path`` (resumed from it first)."""
+    from torchrl.checkpoint import Checkpoint
+
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    rb, net, policy, loss = _parts(root, dropout=dropout)
+    kw = {}
+    if path == "torchrl_save_trainer":
+        kw = dict(save_trainer_file=tmp_path / "trainer.pt", save_trainer_interval=10**9)
+    elif path.startswith("torchrl_checkpoint"):
+        fmt = "archive" if path.endswith("archive") else "directory"
+        kw = dict(checkpoint=Checkpoint(format=fmt), save_trainer_file=tmp_path / "ckpt", save_trainer_interval=10**9)
+    trainer = _trainer(rb, loss, steps=steps, **kw)
+    ft, refresh = _hooks(rb, policy)
+    ft.register(trainer)
+    refresh.register(trainer)
+    hook = None
+    if path == "defog_checkpoint_hook":
+        hook = CheckpointHook(tmp_path / "defog.pt", every=0)
+        hook.register(trainer)
+    if resume:
+        torch.manual_seed(1234)  # the resumed process's RNG is not the saved one
+        if hook is not None:
+            hook.resume()
+        elif path == "torchrl_checkpoint_load":
+            trainer.checkpoint.load(tmp_path / "ckpt")
+        else:
+            trainer.load_from_file(kw["save_trainer_file"])
+        assert ft.switched and trainer.stage == "finetune"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)  # TorchRL's legacy checkpoint format notice
+        trainer.train()
+    return trainer, net, rb, ft
+
+
+@pytest.mark.parametrize("path,dropout", RESUME_PATHS, ids=[p for p, _ in RESUME_PATHS])
+def test_resume_after_the_freeze_switch_is_exact_on_every_checkpoint_path(tiny_dataset_root, tmp_path, path,
+                                                                          dropout):
+    ref, ref_net, ref_rb, _ = _resume_run(tiny_dataset_root, tmp_path / "ref", path, dropout, steps=8)
+    part, _, _, part_ft = _resume_run(tiny_dataset_root, tmp_path, path, dropout, steps=6)
+    assert part._optim_count == 6 and part_ft.switched  # saved after the switch (at step 4)
+    res, net, rb, ft = _resume_run(tiny_dataset_root, tmp_path, path, dropout, steps=8, resume=True)
+    assert res._optim_count == 8
+    for (k, a), b in zip(ref_net.named_parameters(), net.parameters()):
         assert torch.equal(a, b), k
+    # the trunk is frozen, the finetune optimiser (over the trainable parameters) steps, with its state
+    frozen = {k for k, p in net.named_parameters() if not p.requires_grad}
+    assert frozen and all("drop_span" not in k and "action_layer" not in k for k in frozen)
+    trainable = {id(p) for p in net.parameters() if p.requires_grad}
+    assert {id(p) for g in res.optimizer.param_groups for p in g["params"]} == trainable
+    assert res._modules["optimizer"].optimizer is res.optimizer
+    if res.checkpoint is not None:
+        assert res.checkpoint.components["optimizer"] is res.optimizer
+    a, b = ref.optimizer.state_dict(), res.optimizer.state_dict()
+    assert a["param_groups"] == b["param_groups"] and a["state"].keys() == b["state"].keys()
+    for i in a["state"]:
+        for key in a["state"][i]:
+            assert torch.equal(torch.as_tensor(a["state"][i][key]), torch.as_tensor(b["state"][i][key])), (i, key)
+    # the sampler: drop mask, process, generator and the mask-refresh count
+    assert torch.equal(ref_rb.sampler.drop_mask, rb.sampler.drop_mask)
+    assert rb.sampler.process.p == 0.9
+    sa, sb = ref_rb.sampler.state_dict(), rb.sampler.state_dict()
+    assert sa["num_draws"] == sb["num_draws"] and sa["num_batches"] == sb["num_batches"]
+    assert torch.equal(sa["generator_state"], sb["generator_state"])
+
+
+def test_a_switched_state_loaded_past_the_switch_is_refused(tiny_dataset_root):
+    rb, net, policy, loss = _parts(tiny_dataset_root)
+    trainer = _trainer(rb, loss, steps=6)
+    ft, _ = _hooks(rb, policy)
+    ft.register(trainer)
+    state = copy.deepcopy(trainer.state_dict())  # before the switch
+    trainer.train()
+    with pytest.raises(RuntimeError, match=r"saved before the freeze-trunk switch \(at_step=4\) and this "
+                                           r"trainer is already switched"):
+        trainer.load_state_dict(state)
 
 
 def test_eval_log_and_checkpoint_hooks_on_torchrl_trainer(tiny_dataset_root, tmp_path):

@@ -33,7 +33,7 @@ def hand_off_optimizer(trainer, old, new, scheduler=None) -> None:
     """Make ``new`` the optimiser that steps in ``trainer``: the trainer's own attribute, and
     every registered component that held ``old`` (TorchRL's ``OptimizerHook``, an
     ``OptimizationStepper`` owning one, ``LRSchedulerHook``'s scheduler when ``scheduler`` is
-    given)."""
+    given, the ``optimizer`` component of the trainer's ``torchrl.checkpoint.Checkpoint``)."""
     trainer.optimizer = new
     if not is_torchrl_trainer(trainer):
         return
@@ -51,6 +51,7 @@ def hand_off_optimizer(trainer, old, new, scheduler=None) -> None:
                     "replaces: give FreezeTrunkHook(make_scheduler=...) so that it steps the new one"
                 )
             holder.scheduler = scheduler
+    _replace_checkpoint_component(getattr(trainer, "checkpoint", None), old, new)
 
 
 def run_first_in_stage(trainer, stage: str, op: Callable) -> None:
@@ -66,18 +67,82 @@ def run_first_in_stage(trainer, stage: str, op: Callable) -> None:
     lst.insert(0, lst.pop())
 
 
-def before_load(trainer, fn: Callable[[dict], None]) -> None:
-    """Call ``fn(state_dict)`` at the start of ``trainer.load_state_dict``.
+# TORCHRL WORKAROUND -- the one place where TorchRL 0.15's checkpointing is in the way of a hook
+# that changes the trainer's structure (the freeze-trunk switch: a frozen trunk, a new optimiser):
+#
+# 1. torchrl/trainers/trainers.py, ``Trainer._sync_checkpoint_components``: ``register("optimizer",
+#    self._checkpoint_optimizer())`` returns early once the name is taken (``if name in checkpoint
+#    or component is None: return``), so a ``torchrl.checkpoint.Checkpoint`` keeps the optimiser the
+#    trainer was built with, and ``Checkpoint`` has no public way to replace a component:
+#    :func:`_replace_checkpoint_component` sets the value of its private ``_components`` record.
+# 2. torchrl/checkpoint/_checkpoint.py, ``Checkpoint.load``: ``for name in sorted(adapters)``
+#    restores components in name order, ``"optimizer"`` before ``"trainer_module.<hook>"``, and
+#    ``Trainer.load_from_file`` never calls ``Trainer.load_state_dict`` for such a checkpoint:
+#    :func:`before_load` reads the hook's saved state first (``Checkpoint.read_component``) and
+#    re-applies the switch before TorchRL's load, on ``trainer.load_from_file`` and on
+#    ``trainer.checkpoint.load`` (which ``CheckpointRotation.load_latest`` calls).
+# 3. ``Trainer.load_state_dict`` (``save_trainer`` / ``load_from_file`` with the legacy torch or
+#    memmap backend) loads the optimiser's state before the registered components':
+#    :func:`before_load` wraps it the same way.
 
-    TORCHRL WORKAROUND: TorchRL's ``Trainer.load_state_dict`` loads the optimiser's state before
-    the registered components' (hooks'), so a checkpoint written after the freeze-trunk switch
-    (an optimiser over the trainable parameters only) cannot load into the trainer's original
-    optimiser. The hook re-applies the switch first.
+
+def _replace_checkpoint_component(checkpoint, old, new) -> None:
+    """Every component of ``checkpoint`` (a ``torchrl.checkpoint.Checkpoint``) that is ``old``
+    becomes ``new`` (see the TORCHRL WORKAROUND above, point 1)."""
+    records = getattr(checkpoint, "_components", None)
+    for record in (records or {}).values():
+        if record.value is old:
+            record.value = new
+
+
+def _saved_component(path, name: str):
+    """The state component ``name`` saved in the ``torchrl.checkpoint`` checkpoint at ``path``, or
+    ``None`` (not such a checkpoint, or no such component)."""
+    from torchrl.checkpoint import Checkpoint
+
+    try:
+        if not Checkpoint.is_checkpoint(path):
+            return None
+    except TypeError:  # a file-like object: TorchRL's legacy torch backend
+        return None
+    return Checkpoint.read_component(path, name, default=None)
+
+
+def before_load(trainer, name: str, fn: Callable[[dict], None]) -> None:
+    """Call ``fn(state)``, with the state the component ``name`` of ``trainer`` saved, before
+    TorchRL restores the optimiser's state, on each of TorchRL's load paths (see the TORCHRL
+    WORKAROUND above): ``trainer.load_state_dict(state_dict)``, ``trainer.load_from_file(path)``
+    (a ``torchrl.checkpoint`` directory or archive, a rotation directory, or a legacy file) and
+    ``trainer.checkpoint.load(path)``. ``fn`` must do nothing when called again with the same state.
     """
-    original = trainer.load_state_dict
+    original_load_state_dict = trainer.load_state_dict
 
     def load_state_dict(state_dict):
-        fn(state_dict)
-        return original(state_dict)
+        mine = state_dict.get(name) if hasattr(state_dict, "get") else None
+        if mine:
+            fn(mine)
+        return original_load_state_dict(state_dict)
 
     trainer.load_state_dict = load_state_dict
+    component = f"trainer_module.{name}"  # the name Trainer._sync_checkpoint_components gives it
+    original_load_from_file = trainer.load_from_file
+
+    def load_from_file(file, **kwargs):
+        mine = _saved_component(trainer._resolve_checkpoint_path(file), component)
+        if mine:
+            fn(mine)
+        return original_load_from_file(file, **kwargs)
+
+    trainer.load_from_file = load_from_file
+    checkpoint = getattr(trainer, "checkpoint", None)
+    if checkpoint is not None:
+        original_load = checkpoint.load
+
+        def load(path, *args, components=None, **kwargs):
+            if components is None or component in components:
+                mine = _saved_component(path, component)
+                if mine:
+                    fn(mine)
+            return original_load(path, *args, components=components, **kwargs)
+
+        checkpoint.load = load

@@ -74,6 +74,19 @@ class _DualHook(TrainerHookBase):
     def load_state_dict(self, state) -> None:
         return None
 
+    # the frame-drop sampler's state (mask, generator, counters) travels with the hooks that hold
+    # it on TorchRL's Trainer, whose checkpoints have no buffer state (the package's trainer saves
+    # it itself); several hooks over one sampler save the same state
+    def _sampler_state(self) -> dict:
+        sampler = getattr(self, "sampler", None)
+        if is_torchrl_trainer(getattr(self, "_trainer", None)) and hasattr(sampler, "state_dict"):
+            return {"sampler": sampler.state_dict()}
+        return {}
+
+    def _load_sampler_state(self, state) -> None:
+        if state.get("sampler") is not None and getattr(self, "sampler", None) is not None:
+            self.sampler.load_state_dict(state["sampler"])
+
 
 class DropMaskRefreshHook(_DualHook):
     """Re-draws the dataset drop mask every ``every`` optimisation steps.
@@ -104,6 +117,12 @@ class DropMaskRefreshHook(_DualHook):
 
     def _maybe_refresh_torchrl(self) -> None:
         self._maybe_refresh(self._trainer)
+
+    def state_dict(self) -> dict:
+        return self._sampler_state()
+
+    def load_state_dict(self, state) -> None:
+        self._load_sampler_state(state)
 
 
 class FreezeTrunkHook(_DualHook):
@@ -158,7 +177,7 @@ class FreezeTrunkHook(_DualHook):
 
     def _register_torchrl(self, trainer) -> None:
         run_first_in_stage(trainer, "process_optim_batch", self._switch_before_batch)
-        before_load(trainer, self._before_torchrl_load)
+        before_load(trainer, self._name, self._before_torchrl_load)
 
     def _switch_before_batch(self, batch):
         if not self.switched and steps_done(self._trainer, in_step=True) >= self.at_step:
@@ -191,22 +210,31 @@ class FreezeTrunkHook(_DualHook):
         if trainer.step >= self.at_step and trainer.stage == "finetune":
             self._switch(trainer, set_sampler=False)
 
-    def _before_torchrl_load(self, state_dict: dict) -> None:
-        mine = state_dict.get(self._name) or {}
-        if mine.get("switched") and not self.switched:
+    def _before_torchrl_load(self, state: dict) -> None:
+        # called by every TorchRL load path before the optimiser's state is restored
+        switched = bool(state.get("switched", False))
+        if switched and not self.switched:
             self._switch(self._trainer, set_sampler=False)
+        self._check_stage(switched)
+
+    def _check_stage(self, switched: bool) -> None:
+        if switched != self.switched:  # the switch is re-applied before TorchRL's load, never after
+            raise RuntimeError(
+                "FreezeTrunkHook: the state was saved " + ("after" if switched else "before")
+                + f" the freeze-trunk switch (at_step={self.at_step}) and this trainer is "
+                + ("not switched" if switched else "already switched")
+                + ": resume into a fresh trainer through trainer.load_from_file(path), "
+                "trainer.checkpoint.load(path) or trainer.load_state_dict(state), which re-apply "
+                "the switch before the optimiser state loads"
+            )
 
     def state_dict(self):
-        out = {"switched": self.switched}
-        if is_torchrl_trainer(getattr(self, "_trainer", None)) and self.sampler is not None:
-            out["sampler"] = self.sampler.state_dict()  # TorchRL's checkpoint has no buffer state
-        return out
+        return {"switched": self.switched, **self._sampler_state()}
 
     def load_state_dict(self, state):
         if is_torchrl_trainer(getattr(self, "_trainer", None)):
-            self.switched = bool(state.get("switched", False))  # switched again before the load
-            if state.get("sampler") is not None and self.sampler is not None:
-                self.sampler.load_state_dict(state["sampler"])
+            self._check_stage(bool(state.get("switched", False)))
+            self._load_sampler_state(state)
             return
         self.switched = False  # on_load re-applies the switch when needed
 
@@ -303,11 +331,28 @@ class CheckpointHook(_DualHook):
             return None  # after a failed write (disk full) the end of training does not try again
         if getattr(trainer, "corrupted_at", None) is not None:
             return None  # a deferred non-finite check fired: the weights took bad updates
+        content = {"trainer": trainer.state_dict(), **self.extra()}
+        if is_torchrl_trainer(trainer):  # TorchRL's state holds no global RNG (dropout): kept beside it
+            content["rng"] = {"torch": torch.get_rng_state()}
         try:
-            return save_checkpoint(self.path, {"trainer": trainer.state_dict(), **self.extra()})
+            return save_checkpoint(self.path, content)
         except CheckpointWriteError as err:  # the previous checkpoint is intact
             self.failed = err
             raise
+
+    def resume(self, trainer=None) -> dict:
+        """Load :attr:`path` into ``trainer`` (default: the one the hook is registered on) and
+        return the checkpoint: ``trainer.load_state_dict(ckpt["trainer"])`` (the freeze-trunk
+        switch is re-applied first), and on TorchRL's ``Trainer`` the global torch RNG saved
+        beside it, so a resumed run with dropout is exact."""
+        from .checkpoint import load_checkpoint
+
+        trainer = trainer if trainer is not None else self._trainer
+        ckpt = load_checkpoint(self.path)
+        trainer.load_state_dict(ckpt["trainer"])
+        if "rng" in ckpt:
+            torch.set_rng_state(ckpt["rng"]["torch"])
+        return ckpt
 
 
 class LogHook(_DualHook):
