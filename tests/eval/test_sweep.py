@@ -182,3 +182,22 @@ def test_plot_drop_grid_layout_and_errors(tmp_path):
         plot_drop_grid([], tmp_path / "x.png")
     with pytest.raises(ValueError, match="ncols must be >= 1"):
         plot_drop_grid(rows, tmp_path / "x.png", ncols=0)
+
+
+def test_the_sweep_records_the_process_read_back_from_its_env(tmp_path, monkeypatch):
+    from torchrl_defog.eval import sweep as sweep_module
+
+    rates = [0.0, 0.5, MarkovDrop(0.2, 0.6)]
+    sweep = evaluate_drop_rates(obs_policy, "hopper", drop_rates=rates, episodes=2, max_steps=10, progress=False,
+                                chunk_size=4)  # two env groups: each one is read back
+    assert sweep.drop_processes == {
+        "0": {"type": "bernoulli", "p": 0.0}, "0.5": {"type": "bernoulli", "p": 0.5},
+        "MarkovDrop(p_keep_to_drop=0.2, p_drop_to_drop=0.6)": {"type": "markov", "p_keep_to_drop": 0.2,
+                                                               "p_drop_to_drop": 0.6},
+    }
+    assert DropRateSweep.from_json(sweep.to_json(tmp_path / "s.json")).drop_processes == sweep.drop_processes
+    # an env that applied another process than the one asked for is never reported
+    monkeypatch.setattr(sweep_module, "_applied_processes", lambda env: [BernoulliDrop(0.8)] * env.batch_size[0])
+    with pytest.raises(RuntimeError, match=r"^the evaluation env applies \{'type': 'bernoulli', 'p': 0\.8\} where "
+                                           r"the sweep asked for \{'type': 'bernoulli', 'p': 0\.5\}$"):
+        evaluate_drop_rates(obs_policy, "hopper", drop_rates=[0.5], episodes=1, max_steps=5, progress=False)

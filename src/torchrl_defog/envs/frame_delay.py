@@ -8,7 +8,7 @@ from tensordict import NestedKey, TensorDictBase, unravel_key
 from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import Transform
 
-from ._frame_drop_placement import check_placement
+from ._frame_drop_placement import check_placement, register_placement_role
 
 __all__ = ["FrameDelayTransform"]
 
@@ -204,3 +204,9 @@ class FrameDelayTransform(Transform):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         raise NotImplementedError("FrameDelayTransform is an env transform; for offline data use "
                                   "FrameDropSampler(max_delay=...) / torchrl_defog.deploy.arrival_spans.")
+
+
+register_placement_role(
+    FrameDelayTransform, "drop_process",
+    describe=lambda t: f"FrameDelayTransform(max_delay={t.max_delay}, drop_rate={t.drop_rate:g}, in_keys={list(t.in_keys)})",
+)

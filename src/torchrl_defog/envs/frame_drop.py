@@ -12,7 +12,7 @@ from torchrl.envs.transforms import Compose
 
 from ..drop import DropProcess, RandomRateDrop
 from ._frame_drop_config import check_max_drop_span, check_reset_keys, resolve_processes
-from ._frame_drop_placement import FrameDropPlacementError, check_placement
+from ._frame_drop_placement import FrameDropPlacementError, check_placement, register_placement_role
 from ._frame_drop_specs import _COUNTER_KEY, _SPAN_KEY, added_specs, check_in_keys, held_layout
 from ._frame_drop_streams import _EPISODE_SHIFT, _DropSeedHook, _DropStreams, _to_float32
 
@@ -448,3 +448,12 @@ class FrameDropTransform(_DropStreams, Transform):
             f"drop_span_key={self.drop_span_key!r}, dropped_key={self.dropped_key!r}, "
             f"max_drop_span={self.max_drop_span}, seed={self.seed})"
         )
+
+
+def _describe(transform: FrameDropTransform) -> str:
+    procs = transform.processes
+    what = procs[0] if len(procs) == 1 else f"[{len(procs)} processes]"
+    return f"FrameDropTransform(process={what}, in_keys={list(transform.in_keys)})"
+
+
+register_placement_role(FrameDropTransform, "drop_process", describe=_describe)

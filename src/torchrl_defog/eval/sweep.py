@@ -110,6 +110,10 @@ class DropRateSweep:
     ref_source: Optional[str] = None
     #: the agent's train-time drop processes (``Agent.train_process``; None when unknown)
     train_process: Optional[dict] = None
+    #: condition -> the drop process the sweep's env applied, read back from its
+    #: ``FrameDropTransform`` (plain data, :func:`~torchrl_defog.drop.drop_process_to_state`; None in
+    #: older JSON files)
+    drop_processes: Optional[dict] = None
 
     def normalise(self, ret: float) -> float:
         """The normalised score of return ``ret`` (NaN without usable reference returns)."""
@@ -207,6 +211,7 @@ def make_eval_env(
         )
     if env_factory is not None:
         base = env_factory([int(s) for s in env_seeds])
+        _check_no_drop_process(base)
     else:
         from ..envs.vector import ShardedVectorEnv
 
@@ -228,6 +233,45 @@ def make_eval_env(
             ),
         ),
     )
+
+
+def _check_no_drop_process(base) -> None:
+    """Refuse a base env that already drops frames: the sweep applies each test process itself."""
+    from ..envs._frame_drop_placement import _describe, drop_processes
+
+    found = [_describe(t) for t in drop_processes(base)]
+    if not found:
+        try:
+            keys = set(base.full_observation_spec.keys(True, True)) | set(base.full_state_spec.keys(True, True))
+        except Exception:  # noqa: BLE001 - an env without specs yet: the transform checks at its first reset
+            keys = set()
+        found = [repr(k) for k in ("drop_span", "frame_dropped", "_frame_drop_counter") if k in keys][:1]
+        found = [f"an env that already outputs {found[0]}"] if found else []
+    if found:
+        from ..envs.frame_drop import FrameDropPlacementError
+
+        raise FrameDropPlacementError(
+            f"evaluate_drop_rates: the env built by env_factory already drops frames ({', '.join(found)}); the "
+            "sweep applies each test drop process itself (drop_rates=[...]), so that env would drop frames twice "
+            "and report a test rate that is not the one applied: give an env_factory without a frame-drop transform"
+        )
+
+
+def _process_state(process) -> dict:
+    from ..drop import drop_process_to_state
+
+    state = drop_process_to_state(process)
+    return state if state is not None else {"type": "custom", "repr": repr(process)}
+
+
+def _applied_processes(env) -> list:
+    """The drop process of each sub-env, read back from the (one) frame-drop transform of ``env``."""
+    from ..envs._frame_drop_placement import drop_processes
+
+    found = drop_processes(env)
+    if len(found) != 1:
+        raise RuntimeError(f"the evaluation env has {len(found)} frame-drop transforms, expected exactly one")
+    return list(found[0].processes)
 
 
 @torch.no_grad()
@@ -265,7 +309,9 @@ def evaluate_drop_rates(
             do not depend on it.
         env_factory: ``env_seeds -> batched TorchRL env`` building the base env (see
             :func:`make_eval_env`); defaults to the preprocessed ALE pipeline for Atari games
-            and to gymnasium envs otherwise.
+            and to gymnasium envs otherwise. An env that already drops frames is refused
+            (``FrameDropPlacementError``): the sweep applies each test process itself, and
+            records it, read back from the env it ran, in ``drop_processes``.
         workers: processes stepping the gymnasium envs (``None``: :func:`default_workers`,
             as many as it measured faster with: 1 on a 2-core machine). Results are identical
             for every value.
@@ -327,13 +373,15 @@ def evaluate_drop_rates(
     workers = default_workers() if workers is None else int(workers)
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers!r}")
-    results = {}
+    results, applied = {}, {}
     with _exploration(exploration_type):
         for group in groups:
-            results.update(_run_group(
+            group_results, group_applied = _run_group(
                 policy, spec.env_id, group, processes, seed, target_return, max_steps, bar, env_factory,
                 workers=workers, device=device,
-            ))
+            )
+            results.update(group_results)
+            applied.update({_label(processes[ci]): state for ci, state in group_applied.items()})
     if bar is not None:
         bar.close()
     for ci, e in jobs:
@@ -347,6 +395,7 @@ def evaluate_drop_rates(
             "length": length,
             "normalized": sweep.normalise(ret),
         })
+    sweep.drop_processes = applied
     return sweep
 
 
@@ -392,6 +441,13 @@ def _run_group(policy, env_id, group, processes, seed, target_return, max_steps,
     set_active = getattr(vec, "set_active", None)  # finished episodes stop being stepped
     on_host = device is None or device.type == "cpu"
     try:
+        # the process each sub-env runs, read back from the env: the one the sweep reports
+        applied = {}
+        for (ci, _), process in zip(group, _applied_processes(env)):
+            state, wanted = _process_state(process), _process_state(processes[ci])
+            if state != wanted:
+                raise RuntimeError(f"the evaluation env applies {state} where the sweep asked for {wanted}")
+            applied[ci] = state
         n = len(group)
         returns = torch.zeros(n, dtype=torch.float64)
         lengths = torch.zeros(n, dtype=torch.int64)
@@ -428,4 +484,4 @@ def _run_group(policy, env_id, group, processes, seed, target_return, max_steps,
         if hasattr(policy, "active"):
             policy.active = None
         env.close()
-    return {job: (float(returns[i]), int(lengths[i])) for i, job in enumerate(group)}
+    return {job: (float(returns[i]), int(lengths[i])) for i, job in enumerate(group)}, applied
