@@ -80,6 +80,37 @@ def test_reward_scale_is_recorded_and_a_scaled_env_refused():
     off.extend([_traj(30, reward=0.003)])
 
 
+def test_reward_scale_on_real_data_catches_a_20x_scale_not_another_return_level(tiny_dataset_root):
+    """Seeded with Hopper medium trajectories: a RewardScaling(0.05) batch is refused, short
+    trajectories included; trajectories of a random policy (returns 1-2 orders lower, a few steps
+    long) and pieces of 5 steps pass."""
+    from torchrl_defog.data import load_dataset
+    from torchrl_defog.data.trajectory_buffer import top_trajectories
+    from torchrl_defog.datasets import generate_dataset
+
+    seed = top_trajectories(load_dataset(tiny_dataset_root / "defog" / "hopper" / "medium-v0"), 3)
+    rb = TrajectoryReplayBuffer(50, context_len=4, batch_size=2, seed=0)
+    rb.extend(seed)
+    ref = float(torch.cat([t["next", "reward"] for t in seed]).abs().mean())
+    assert rb.reward_scale == pytest.approx(ref) and 2.0 < ref < 3.5
+    random_data = load_dataset(generate_dataset("hopper", "random", steps=200, out=tiny_dataset_root / "rand"))
+    worse = top_trajectories(random_data, 5)  # returns of a few tens, not thousands
+    assert max(float(t["next", "reward"].sum()) for t in worse) < 0.05 * min(float(t["next", "reward"].sum())
+                                                                          for t in seed)
+    rb.extend(worse)
+    rb.extend([seed[0][:5]])  # a short piece of the seed's own level
+    for piece in (seed[1], seed[1][:12], seed[1][:3]):  # long, short, a few steps: RewardScaling(0.05)
+        scaled = piece.clone()
+        scaled["next", "reward"] = 0.05 * piece["next", "reward"]
+        with pytest.raises(ValueError, match=r"^TrajectoryReplayBuffer: these trajectories' rewards are on another "
+                                             r"scale \(mean \|reward\| [0-9.]+ per step over \d+ steps, 0\.0[0-9]+x the "
+                                             r"[0-9.]+ recorded .*reward_scale_tolerance=10\)"):
+            rb.extend([scaled])
+    zero = seed[2][:4].clone()
+    zero["next", "reward"] = torch.zeros_like(zero["next", "reward"])
+    rb.extend([zero])  # rewards all 0: no scale to judge
+
+
 def test_transform_runs_on_samples():
     rb = TrajectoryReplayBuffer(4, context_len=3, batch_size=2, seed=0, transform=RenameTransform(
         ["observation", "drop_span"], ["observation_cat", "drop_span_cat"]))

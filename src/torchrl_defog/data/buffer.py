@@ -17,6 +17,21 @@ from .trajectories import DONE_KEYS, TrajectoryIndex, add_trajectory_keys, check
 __all__ = ["make_defog_buffer", "make_transition_buffer"]
 
 
+class OfflineDatasetWriter(ImmutableDatasetWriter):
+    """TorchRL's ``ImmutableDatasetWriter`` with a refusal that says why: the buffer of
+    :func:`make_defog_buffer` is the offline dataset, read-only by design (its drop mask and
+    trajectory index cover the dataset as it is), and online data goes to
+    :class:`~torchrl_defog.data.trajectory_buffer.TrajectoryReplayBuffer`."""
+
+    WRITING_ERR = (
+        "make_defog_buffer's buffer is the offline dataset and read-only by design (its drop mask and "
+        "trajectory index cover the dataset as loaded), so it cannot take collected data (as TorchRL's "
+        "ReplayBufferTrainer extends its buffer); for online data use "
+        "torchrl_defog.data.trajectory_buffer.TrajectoryReplayBuffer, which ReplayBufferTrainer extends with a "
+        "collector's batches and which samples the same frame-dropped windows"
+    )
+
+
 def make_defog_buffer(
     data: TensorDictBase,
     *,
@@ -49,7 +64,9 @@ def make_defog_buffer(
     The buffer is a plain :class:`~torchrl.data.TensorDictReplayBuffer` with a
     :class:`~torchrl_defog.data.FrameDropSampler` (windows, drop mask, spans, schedule; reach it
     as ``rb.sampler``), a :class:`~torchrl_defog.data.FrameDropStorage` (reads the dropped frames;
-    ``rb.storage``) and an ``ImmutableDatasetWriter`` (the dataset is read-only). Each
+    ``rb.storage``) and an :class:`OfflineDatasetWriter` (the dataset is read-only: ``extend``,
+    as TorchRL's ``ReplayBufferTrainer`` calls it, raises one line naming
+    :class:`~torchrl_defog.data.trajectory_buffer.TrajectoryReplayBuffer` for online data). Each
     ``rb.sample()`` gives a TensorDict ``[batch_size, context_len]`` with:
 
     - ``"observation"``, ``"return_to_go"``: the values stored at ``index - drop_span``;
@@ -169,7 +186,7 @@ def make_defog_buffer(
     return TensorDictReplayBuffer(
         storage=storage,
         sampler=sampler,
-        writer=ImmutableDatasetWriter(),
+        writer=OfflineDatasetWriter(),
         batch_size=batch_size,
         transform=transform,
         prefetch=prefetch,

@@ -87,11 +87,19 @@ class TrajectoryReplayBuffer:
         true_observation_key (NestedKey, optional): where a collector batch carries the true
             frames (e.g. copied before ``FrameDropTransform`` with
             ``RenameTransform(create_copy=True)``); they are stored as ``"observation"``.
-        reward_scale_tolerance (float, optional): how far (a factor) the mean absolute step
-            reward of later trajectories may be from the first ones' (the data the buffer was
-            seeded with) before they are refused (``RewardScaling(0.001)`` is a factor 1000; a
-            policy standing still earns less than an expert, so the bound is wide). ``None``
-            turns the check off. Defaults to 100.
+        reward_scale_tolerance (float, optional): how far, as a factor, the reward scale of
+            the trajectories of a later ``extend`` may be from the recorded one before they are
+            refused. The scale is the mean absolute reward per step, all steps of one ``extend``
+            together (short trajectories included); the recorded one, :attr:`reward_scale`, is
+            that of the first trajectories given (the data the buffer is seeded with). Defaults
+            to 10: ``RewardScaling(0.1)`` or stronger is refused (TorchRL's DT pipeline uses
+            0.001; 0.05 is 20x). Returns of another level pass (a policy that falls early earns
+            a smaller return over fewer steps, not a smaller reward per step), and so do
+            per-step levels within the factor: on the package's generated MuJoCo datasets the
+            per-trajectory mean ``|reward|`` spans 8.9x on Hopper (random to expert) but 19.6x
+            on Walker2d, and a HalfCheetah standing still earns about 0, so a policy far below
+            the seeded data can be refused too: pass a larger factor, or ``None`` (no check),
+            then. A batch whose rewards are all 0 is not judged.
 
     ``extend(trajectories)`` takes a list of whole trajectories, or a TensorDict as a collector
     gives it (``[B, T]`` or flat ``[N]``, TorchRL's ``ReplayBufferTrainer`` hands either), split
@@ -136,7 +144,7 @@ class TrajectoryReplayBuffer:
         device=None,
         transform=None,
         true_observation_key=None,
-        reward_scale_tolerance: Optional[float] = 100.0,
+        reward_scale_tolerance: Optional[float] = 10.0,
     ):
         if isinstance(capacity, bool) or int(capacity) < 1:
             raise ValueError(f"capacity (trajectories) must be >= 1, got {capacity!r}")
@@ -282,7 +290,8 @@ class TrajectoryReplayBuffer:
         return out
 
     def _check_reward_scale(self, trajectories) -> None:
-        """Record the first trajectories' reward scale; refuse later ones far from it."""
+        """Record the first trajectories' reward scale; refuse later ones more than the tolerance
+        factor away from it (see ``reward_scale_tolerance``)."""
         rewards = [t.get(("next", "reward"), None) for t in trajectories]
         rewards = [r.reshape(-1).double() for r in rewards if r is not None and r.numel()]
         if not rewards:
@@ -290,18 +299,18 @@ class TrajectoryReplayBuffer:
         steps = torch.cat(rewards)
         scale = float(steps.abs().mean())
         if self.reward_scale is None:
-            self.reward_scale = scale
+            if scale > 0:  # rewards all 0 say nothing of a scale: the next trajectories set it
+                self.reward_scale = scale
             return
         ref, tol = self.reward_scale, self.reward_scale_tolerance
-        if tol is None or steps.numel() < 20:  # a few steps say little about a scale
+        if tol is None or scale == 0 or ref / tol <= scale <= ref * tol:
             return
-        if ref > 0 and scale > 0 and not (ref / tol <= scale <= ref * tol):
-            raise ValueError(
-                f"TrajectoryReplayBuffer: these trajectories' rewards are on another scale (mean |reward| "
-                f"{scale:.4g} per step, the data the buffer was seeded with {ref:.4g}, more than {tol:g}x apart): "
-                "an env transform such as RewardScaling scales them; store the env's raw rewards (or seed the "
-                "buffer with data on the same scale)"
-            )
+        raise ValueError(
+            f"TrajectoryReplayBuffer: these trajectories' rewards are on another scale (mean |reward| {scale:.4g} "
+            f"per step over {steps.numel()} steps, {scale / ref:.3g}x the {ref:.4g} recorded from the data the buffer "
+            f"was seeded with; reward_scale_tolerance={tol:g}): an env transform such as RewardScaling scales them; "
+            "store the env's raw rewards (or pass reward_scale_tolerance=None for data of a much lower level)"
+        )
 
     def _rebuild(self) -> None:
         data = torch.cat(self._trajs, 0)
