@@ -40,10 +40,11 @@ def check_in_keys(in_keys: Sequence[NestedKey], observation_spec: Composite) -> 
     available = list(observation_spec.keys(True, True))
     for key in in_keys:
         if key not in available:
+            hint = (" To hold 'return_to_go', place the transform after TargetReturn(..., "
+                    "out_keys=['return_to_go'])." if key == "return_to_go" else "")
             raise KeyError(
                 f"FrameDropTransform: in_key {key!r} is not in the observation spec of the env "
-                f"it is attached to; available keys: {available}. To hold 'return_to_go', place "
-                "the transform after TargetReturn(..., out_keys=['return_to_go'])."
+                f"it is attached to; available keys: {available}.{hint}"
             )
 
 

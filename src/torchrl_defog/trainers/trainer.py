@@ -212,6 +212,13 @@ class OfflineTrainer:
             self._ops[stage].append(op)
         elif stage in TORCHRL_STAGES:
             self.loop.register_op(stage, op)
+        elif stage in ("optimizer", "process_loss"):  # TorchRL's default step, which the package's replaces
+            raise ValueError(
+                f"stage {stage!r} belongs to TorchRL's default optimisation step, which OfflineTrainer replaces with "
+                "its own (loss, backward, clip, optimiser and scheduler steps): give the optimiser as "
+                "OfflineTrainer(optimizer=...), a scheduler as scheduler= or LRSchedulerHook, and read the loss at "
+                "the package's 'post_loss' stage (op(trainer, loss_td))"
+            )
         else:
             raise ValueError(f"unknown stage {stage!r}; stages: {STAGES}, and TorchRL's {TORCHRL_STAGES}")
 
