@@ -6,29 +6,27 @@ from __future__ import annotations
 import pytest
 from torchrl.envs import Compose, DoubleToFloat, SerialEnv, Transform, TransformedEnv
 
-from torchrl_defog import FrameDropTransform
+from torchrl_defog import FrameDropTransform, MarkovDrop
 from torchrl_defog.envs import FrameDelayTransform
 from torchrl_defog.envs._frame_drop_placement import _ROLES, placement_role, register_placement_role
 from torchrl_defog.envs.frame_drop import FrameDropPlacementError
 
 from ._counting_env import CountingEnv
 
-SECOND = (
-    "FrameDropTransform(process=BernoulliDrop(p=0.5), in_keys=['observation']) is placed after "
-    "FrameDropTransform(process=BernoulliDrop(p=0.8), in_keys=['observation']) in the same env: two frame-drop "
-    "processes share the held entries and the drop span, so the later one overwrites what the earlier one reports "
-    "(the policy gets held frames with drop_span 0); drop frames with one transform and the composed process "
-    "(here FrameDropTransform(0.9): rates 0.8 and 0.5 together): two independent Bernoulli rates p and q are one "
-    "of rate 1 - (1 - p)(1 - q), delays with losses are FrameDelayTransform(max_delay, drop_rate=p), any other "
-    "composition is a DropProcess given as FrameDropTransform(process=...)"
-)
-
-
-def test_second_frame_drop_in_a_compose_is_refused_with_the_composed_rate():
+def test_second_frame_drop_in_a_compose_is_refused_naming_both():
+    # the exact line (two Bernoulli rates and their composed rate) is in tests/misuse; a Markov
+    # process has no closed-form composition: the message names the way, not a rate
     with pytest.raises(FrameDropPlacementError) as err:
-        TransformedEnv(CountingEnv(), Compose(FrameDropTransform(0.8, seed=0), DoubleToFloat(),
+        TransformedEnv(CountingEnv(), Compose(FrameDropTransform(process=MarkovDrop(0.2, 0.7), seed=0), DoubleToFloat(),
                                               FrameDropTransform(0.5, seed=1)))
-    assert str(err.value) == SECOND
+    msg = str(err.value)
+    assert msg.startswith("FrameDropTransform(process=BernoulliDrop(p=0.5), in_keys=['observation']) is placed after "
+                          "FrameDropTransform(process=MarkovDrop(p_keep_to_drop=0.2, p_drop_to_drop=0.7), "
+                          "in_keys=['observation']) in the same env")
+    assert "\n" not in msg and "(here" not in msg
+    assert msg.endswith("drop frames with one transform and the composed process: two independent Bernoulli rates p "
+                        "and q are one of rate 1 - (1 - p)(1 - q), delays with losses are FrameDelayTransform(max_delay, "
+                        "drop_rate=p), any other composition is a DropProcess given as FrameDropTransform(process=...)")
 
 
 def test_second_frame_drop_appended_or_on_a_nested_env_is_refused():
