@@ -341,7 +341,7 @@ class CheckpointHook(_DualHook):
             raise
 
     def resume(self, trainer=None) -> dict:
-        """Load :attr:`path` into ``trainer`` (default: the one the hook is registered on) and
+        """Load the file at ``self.path`` into ``trainer`` (default: the one the hook is registered on) and
         return the checkpoint: ``trainer.load_state_dict(ckpt["trainer"])`` (the freeze-trunk
         switch is re-applied first), and on TorchRL's ``Trainer`` the global torch RNG saved
         beside it, so a resumed run with dropout is exact."""
