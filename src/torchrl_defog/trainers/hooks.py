@@ -332,7 +332,7 @@ class CheckpointHook(_DualHook):
         if getattr(trainer, "corrupted_at", None) is not None:
             return None  # a deferred non-finite check fired: the weights took bad updates
         content = {"trainer": trainer.state_dict(), **self.extra()}
-        if is_torchrl_trainer(trainer):  # TorchRL's state holds no global RNG (dropout): kept beside it
+        if is_torchrl_trainer(trainer):  # TorchRL's state_dict holds no global RNG (dropout): kept beside it
             content["rng"] = {"torch": torch.get_rng_state()}
         try:
             return save_checkpoint(self.path, content)
