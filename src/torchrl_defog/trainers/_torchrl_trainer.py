@@ -79,8 +79,10 @@ def run_first_in_stage(trainer, stage: str, op: Callable) -> None:
 #    restores components in name order, ``"optimizer"`` before ``"trainer_module.<hook>"``, and
 #    ``Trainer.load_from_file`` never calls ``Trainer.load_state_dict`` for such a checkpoint:
 #    :func:`before_load` reads the hook's saved state first (``Checkpoint.read_component``) and
-#    re-applies the switch before TorchRL's load, on ``trainer.load_from_file`` and on
-#    ``trainer.checkpoint.load`` (which ``CheckpointRotation.load_latest`` calls).
+#    re-applies the switch before TorchRL's load, on ``trainer.load_from_file`` (resolving the path
+#    with TorchRL's own private ``Trainer._resolve_checkpoint_path``, so that a rotation directory
+#    reads its newest checkpoint) and on ``trainer.checkpoint.load`` (which
+#    ``CheckpointRotation.load_latest`` calls).
 # 3. ``Trainer.load_state_dict`` (``save_trainer`` / ``load_from_file`` with the legacy torch or
 #    memmap backend) loads the optimiser's state before the registered components':
 #    :func:`before_load` wraps it the same way.
