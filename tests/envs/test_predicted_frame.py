@@ -121,7 +121,10 @@ def test_placement_refused(where):
     drop, pred = FrameDropTransform(0.5, seed=0), PredictedFrameTransform(model)
     norm = ObservationNorm(loc=0.0, scale=2.0, in_keys=["observation"])
     chain = {"alone": [pred], "before_drop": [pred, drop], "after_norm": [drop, norm, pred]}[where]
-    with pytest.raises(FrameDropPlacementError, match="must come right after a FrameDropTransform"):
+    expected = {  # the drop transform's own rule (a role registered after_drop_process) or the fill's
+        "before_drop": r"PredictedFrameTransform\(in_keys=\['observation'\]\) is placed before FrameDropTransform",
+    }.get(where, "must come right after a FrameDropTransform")
+    with pytest.raises(FrameDropPlacementError, match=expected):
         TransformedEnv(base, Compose(*chain))
 
 
@@ -138,3 +141,12 @@ def test_float64_env_frames_are_predicted_in_float32_and_returned_in_float64():
     data = env.rollout(8, ramp_policy, break_when_any_done=False)
     assert data["next", "observation"].dtype == torch.float64 and data["next", "frame_dropped"].any()
     assert torch.equal(data["next", "observation"].float(), -data["next", "nested", "neg"])
+
+
+def test_the_fill_has_the_after_drop_process_role():
+    """Registered as 'after_drop_process': the placement rules that walk a chain (a drop process
+    after it, an env_factory handed to a sweep) know it needs the drops made before it."""
+    from torchrl_defog.envs._frame_drop_placement import placement_role
+
+    assert placement_role(PredictedFrameTransform(counting_model())) == "after_drop_process"
+    assert placement_role(FrameDropTransform(0.5)) == "drop_process"

@@ -9,7 +9,7 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs import Transform
 
 from ..modules.dynamics import DynamicsModel
-from ._frame_drop_placement import FrameDropPlacementError, earlier_transforms
+from ._frame_drop_placement import FrameDropPlacementError, earlier_transforms, register_placement_role
 
 __all__ = ["PredictedFrameTransform"]
 
@@ -215,3 +215,7 @@ def _expand(flag: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
     """``flag`` (``[*batch, 1]``) broadcast to ``like``'s shape."""
     flag = flag.reshape(like.shape[: flag.ndim - 1] + (1,) * (like.ndim - flag.ndim + 1))
     return flag.expand_as(like)
+
+
+# a frame-drop process placed after the fill would drop the predicted frames: refused there too
+register_placement_role(PredictedFrameTransform, "after_drop_process", required=True)
