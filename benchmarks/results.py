@@ -213,6 +213,7 @@ def _job(setting: str, seed: int, run: str, out: str, budget: str, episodes: int
     torch.set_num_threads(1)
     from torchrl_defog.errors import LockedError
     from torchrl_defog.eval import evaluate_drop_rates
+    from torchrl_defog.interrupt import raise_interrupted
     from torchrl_defog.trainers.recipe import load_agent, train_run
 
     t0, c0 = time.perf_counter(), time.process_time()
@@ -240,7 +241,8 @@ def _job(setting: str, seed: int, run: str, out: str, budget: str, episodes: int
     resumed = (rd / "checkpoint.pt").exists() or (rd / "config.json").exists()
     if not (rd / "final.pt").exists():
         try:
-            train_run(cfg, rd, resume=resumed, progress=False)
+            if train_run(cfg, rd, resume=resumed, progress=False).get("interrupted"):  # Ctrl-C / SIGTERM
+                raise_interrupted(f"{setting} seed {seed} {run}: interrupted, checkpoint saved")
         except LockedError as err:
             return f"{setting} seed {seed} {run}: SKIPPED (another process trains it): {err}"
         trained, trained_cpu = time.perf_counter() - t0, time.process_time() - c0
@@ -271,6 +273,7 @@ def _remake_main(setting: str, seed: int, out: Path, budget: str, td3bc_steps: i
     cost is returned apart (``main_remade_*`` in the finetune run's timing.json), so the
     finetune run's own cost stays its own. An unfinished defog run is left to its own job."""
     from torchrl_defog.errors import LockedError
+    from torchrl_defog.interrupt import raise_interrupted
     from torchrl_defog.trainers.recipe import train_run
 
     rd = run_dir(out, setting, seed, "defog")
@@ -282,7 +285,9 @@ def _remake_main(setting: str, seed: int, out: Path, budget: str, td3bc_steps: i
           f"for it; its sweeps are kept", flush=True)
     c0 = time.process_time()
     try:  # resume: from its checkpoint if one is there, else from step 0 in the same directory
-        train_run(cfg, rd, resume=(rd / "checkpoint.pt").exists() or (rd / "config.json").exists(), progress=False)
+        if train_run(cfg, rd, resume=(rd / "checkpoint.pt").exists() or (rd / "config.json").exists(),
+                     progress=False).get("interrupted"):
+            raise_interrupted(f"{setting} seed {seed} defog (remade): interrupted, checkpoint saved")
     except LockedError:  # another process is remaking it: the caller waits for main.pt
         return {}
     return {"main_remade_cpu_s": round(time.process_time() - c0, 1), "main_remade_on": _cpu_label(),
@@ -912,26 +917,38 @@ def main(argv=None) -> int:
                   f"{line_or_err}",
                   flush=True)
 
-        if args.workers <= 1:  # in this process, one job after the other
-            import torch
+        from torchrl_defog.interrupt import exit_code, pool_initializer, run_task, sigterm_as_interrupt, stop_workers
 
-            threads = torch.get_num_threads()
-            try:
-                for j in jobs:
+        try:
+            with sigterm_as_interrupt():  # SIGTERM as Ctrl-C: the trainings save, the workers end cleanly
+                if args.workers <= 1:  # in this process, one job after the other
+                    import torch
+
+                    threads = torch.get_num_threads()
                     try:
-                        report(_job(*job_args(*j)), *j)
-                    except Exception as err:
-                        report(err, *j)
-            finally:
-                torch.set_num_threads(threads)
-        else:
-            with ProcessPoolExecutor(max_workers=args.workers) as pool:
-                futs = {pool.submit(_job, *job_args(*j)): j for j in jobs}
-                for f in futs:  # in submission order, each as soon as it (and those before) ended
-                    try:
-                        report(f.result(), *futs[f])
-                    except Exception as err:
-                        report(err, *futs[f])
+                        for j in jobs:
+                            try:
+                                report(_job(*job_args(*j)), *j)
+                            except Exception as err:
+                                report(err, *j)
+                    finally:
+                        torch.set_num_threads(threads)
+                else:
+                    with ProcessPoolExecutor(max_workers=args.workers, initializer=pool_initializer) as pool:
+                        futs = {pool.submit(run_task, _job, *job_args(*j)): j for j in jobs}
+                        try:
+                            for f in futs:  # in submission order, each as soon as it (and those before) ended
+                                try:
+                                    report(f.result(), *futs[f])
+                                except Exception as err:
+                                    report(err, *futs[f])
+                        except KeyboardInterrupt:
+                            stop_workers(pool)  # forward the stop, wait for the workers' checkpoints
+                            raise
+        except KeyboardInterrupt as err:
+            print(f"interrupted: finished runs, checkpoints and sweeps are in {out}; run the same command to "
+                  f"continue", flush=True)
+            return exit_code(err)
     command = "python benchmarks/results.py " + " ".join(argv if argv is not None else sys.argv[1:])
     path = write_report(out, budget, command.strip(), roots)
     print(f"wrote {path}")

@@ -106,7 +106,8 @@ API_GROUPS = [
     ("families", "Env families", "The MuJoCo and Atari families and their registry.",
      ["torchrl_defog.families"]),
     ("base", "Devices, files and errors", "Device and precision choice, atomic writes and weights-only loads, "
-     "the package's exceptions.", ["torchrl_defog.devices", "torchrl_defog.io", "torchrl_defog.errors"]),
+     "the package's exceptions, SIGTERM handled as Ctrl-C.",
+     ["torchrl_defog.devices", "torchrl_defog.io", "torchrl_defog.errors", "torchrl_defog.interrupt"]),
 ]
 
 

@@ -22,7 +22,7 @@ from ._validation import PRECISIONS, check_device_name, check_precision
 
 __all__ = ["DEVICES", "PRECISIONS", "resolve_device", "resolve_precision", "autocast", "cpu_has_amx_bf16",
            "cpu_has_fast_bf16", "cpu_flags", "cpu_model", "check_precision_speed", "SlowPrecisionError",
-           "check_compile", "SlowCompileError"]
+           "check_compile", "SlowCompileError", "set_num_threads"]
 
 #: What a bf16 step costs on a CPU without fast bf16 matmuls (measured, BENCHMARKS.md).
 SLOW_BF16_NOTE = ("a DeFog training step at 128/3/1, batch 64 measured 3446 ms in bf16 against 260 ms in fp32 "
@@ -54,6 +54,15 @@ def check_compile(compile: bool, device, *, allow: bool = False) -> None:
         )
 
 DEVICES = ("auto", "cpu", "cuda", "cuda:N", "mps")
+
+
+def set_num_threads(n: int) -> None:
+    """torch's intra-op threads: ``n`` >= 1, or 0 to leave torch's default (one per core) alone.
+    ``RunConfig.num_threads``'s default, 1, is the benchmark's choice (BENCHMARKS.md, "Threads")."""
+    if isinstance(n, bool) or int(n) != n or n < 0:
+        raise ValueError(f"num_threads must be an integer >= 0 (0: torch's default), got {n!r}")
+    if n:
+        torch.set_num_threads(int(n))
 
 
 def resolve_device(name: str = "auto") -> torch.device:

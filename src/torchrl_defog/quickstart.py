@@ -6,7 +6,9 @@
 4. write the table (CSV/JSON) and the plot ``drop_curve.png``.
 
 Re-running it reuses what is already there (dataset, finished runs) and resumes an interrupted
-training from its checkpoint.
+training from its checkpoint. Ctrl-C and SIGTERM (a scheduler, ``timeout``, a container stop) stop
+it the same way: a training saves its checkpoint after the step under way; the exit status is 130
+after Ctrl-C, 143 after SIGTERM.
 """
 from __future__ import annotations
 
@@ -15,48 +17,71 @@ import sys
 import time
 from pathlib import Path
 
-HELP = "generate Hopper medium, train DeFog + DT (small preset), sweep drop rates, plot"
+HELP = "the main job: generate Hopper medium, train DeFog + DT (small preset), sweep drop rates, plot"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", default="runs/quickstart")
-    p.add_argument("--env", default="hopper")
-    p.add_argument("--level", default="medium")
-    p.add_argument("--preset", default=None, help="default: <env>-<level>-small")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--steps", type=int, default=None, help="override main-stage steps")
-    p.add_argument("--finetune-steps", type=int, default=None)
-    p.add_argument("--episodes", type=int, default=None, help="eval episodes per drop rate")
-    p.add_argument("--data-steps", type=int, default=None, help="dataset size (default: the level's)")
-    p.add_argument("--drop-rates", default="0,0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9")
+    from .configs import RunConfig, field_docs
+
+    p.add_argument("--out", default="runs/quickstart",
+                   help="output directory: the dataset (data/), the two runs (defog/, dt/), the sweeps and plot (eval/)")
+    p.add_argument("--env", default="hopper", help="MuJoCo env of the dataset and the runs")
+    p.add_argument("--level", default="medium", help="dataset level")
+    p.add_argument("--preset", default=None, help="training preset (default: <env>-<level>-small)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the dataset, both runs and the evaluation")
+    p.add_argument("--steps", type=int, default=None, help="main-stage steps of both runs (default: the preset's)")
+    p.add_argument("--finetune-steps", type=int, default=None,
+                   help="DeFog's freeze-trunk steps (default: the preset's; DT has no such stage)")
+    p.add_argument("--episodes", type=int, default=None, help="eval episodes per drop rate (default: the preset's)")
+    p.add_argument("--data-steps", type=int, default=None, help="dataset size in transitions (default: the level's)")
+    p.add_argument("--drop-rates", default="0,0.1,0.2,0.3,0.4,0.5,0.6,0.7,0.8,0.9",
+                   help="comma-separated test drop rates")
     p.add_argument("--max-steps", type=int, default=1000, help="eval episode cap")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--num-threads", type=int, default=RunConfig.num_threads, metavar="N",
+                   help=field_docs()["num_threads"])
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
 def run(args: argparse.Namespace) -> int:
-    from .configs import METHODS, get_preset
-    from .datasets import collect_dataset, dataset_id_for
-    from .eval.eval_cmd import evaluate_checkpoints, format_matrix, parse_rates
-    from .trainers.recipe import train_run
+    from .configs import get_preset
+    from .eval.eval_cmd import parse_rates
 
     t0 = time.perf_counter()
     out = Path(args.out)
-    data_root = out / "data"
     progress = not args.no_progress
     try:
         rates = parse_rates(args.drop_rates)
-        overrides = {"seed": args.seed, "dataset_root": str(data_root)}
+        overrides = {"seed": args.seed, "dataset_root": str(out / "data")}
         if args.steps is not None:
             overrides["steps"] = args.steps
         if args.finetune_steps is not None:
             overrides["finetune_steps"] = args.finetune_steps
         if args.episodes is not None:
             overrides["eval_episodes"] = args.episodes
-        base = get_preset(args.preset or f"{args.env}-{args.level}-small", **overrides)
+        base = get_preset(args.preset or f"{args.env}-{args.level}-small", num_threads=args.num_threads, **overrides)
     except ValueError as err:
         print(f"defog quickstart: error: {err}", file=sys.stderr)
         return 2
+    from .devices import set_num_threads
+    from .interrupt import exit_code
 
+    set_num_threads(base.num_threads)  # the evaluation's too, when both runs are reused
+    try:
+        return _stages(args, base, out, rates, progress, t0)
+    except KeyboardInterrupt as err:  # Ctrl-C / SIGTERM outside training (a training saves its own checkpoint)
+        print(f"interrupted: rerun the same command to continue (it reuses the dataset and the trained runs in "
+              f"{out})")
+        return exit_code(err)
+
+
+def _stages(args, base, out: Path, rates, progress: bool, t0: float) -> int:
+    from .configs import METHODS
+    from .datasets import collect_dataset, dataset_id_for
+    from .eval.eval_cmd import evaluate_checkpoints, format_matrix
+    from .interrupt import exit_code
+    from .trainers.recipe import train_run
+
+    data_root = out / "data"
     # 1. data
     ds_dir = data_root / dataset_id_for(base.env, base.level)
     if not ds_dir.exists():
@@ -86,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
             res = train_run(cfg, run_dir, resume=resume, progress=progress)
             if res.get("interrupted"):
                 print(f"interrupted: rerun the same command to resume from {res['checkpoint']}")
-                return 130
+                return exit_code()
         runs[method] = run_dir
 
     # 3. evaluation
@@ -104,9 +129,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="defog quickstart", description=HELP)
-    add_arguments(p)
-    return run(p.parse_args(argv))
+    """``python -m torchrl_defog.quickstart ARGS``: ``defog quickstart ARGS``."""
+    from .cli import main as defog
+
+    return defog(["quickstart", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

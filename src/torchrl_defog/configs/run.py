@@ -68,10 +68,15 @@ class RunConfig:
 
     # -- model --------------------------------------------------------------------------------
     hidden: int = 64
+    """Width of the transformer (embedding size)."""
     n_layer: int = 2
+    """Transformer blocks."""
     n_head: int = 1
+    """Attention heads per block (``hidden`` must be divisible by it)."""
     context_len: int = 20
+    """Steps of context K the model sees (windows of K steps are sampled)."""
     dropout: float = 0.1
+    """Dropout probability in the transformer."""
     head: str = "gaussian"
     """``gaussian`` (ODT-style, the paper) or ``deterministic`` (tanh + MSE, the authors' code)."""
     max_drop_span: int = 64
@@ -79,15 +84,21 @@ class RunConfig:
     timestep_embedding: bool = False
     """Add a timestep embedding to all tokens (the authors' code does; ODT/paper omit it)."""
     max_timestep: int = 1024
+    """Size of the timestep embedding table (with ``timestep_embedding``)."""
     rtg_scale: float = 1000.0
     """Return-to-go is divided by this at the model input."""
 
     # -- optimisation -------------------------------------------------------------------------
     batch_size: int = 32
+    """Windows per gradient step."""
     lr: float = 1e-4
+    """AdamW learning rate of the offline stages."""
     weight_decay: float = 1e-3
+    """AdamW weight decay."""
     warmup_steps: int = 300
+    """Linear learning-rate warm-up steps, then constant."""
     grad_clip: float = 0.25
+    """Gradient-norm clip, applied after backward (0: none)."""
     steps: int = 3000
     """Main-stage gradient steps."""
 
@@ -166,20 +177,27 @@ class RunConfig:
 
     # -- evaluation ---------------------------------------------------------------------------
     target_return: float = 4000.0
+    """Return-to-go the policy is conditioned on at evaluation (unscaled)."""
     eval_drop_rates: Tuple[float, ...] = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
     """Test drop rates of ``defog eval`` for this run's checkpoints when ``--drop-rates`` is not given."""
     eval_episodes: int = 5
+    """Episodes per test drop rate (``defog eval``, the periodic evaluation)."""
     eval_max_steps: int = 1000
+    """Cap on an evaluation episode's steps."""
     eval_every: int = 0
     """Evaluate (undropped) every this many steps during training; 0 = only at the end."""
 
     # -- bookkeeping --------------------------------------------------------------------------
     log_every: int = 50
+    """Log the training scalars every this many steps (0: never)."""
     checkpoint_every: int = 500
+    """Write ``checkpoint.pt`` every this many steps (0: only at the end and on Ctrl-C / SIGTERM)."""
     logger: str = "csv"
     """TorchRL logger backend: csv, tensorboard, wandb or none."""
-    num_threads: int = 0
-    """torch intra-op threads (0 = torch default)."""
+    num_threads: int = 1
+    """torch intra-op threads, 0 for torch's default of one per core: one trains the ``small`` and
+    ``base`` models as fast as two and does not stall beside other jobs on a shared machine
+    (BENCHMARKS.md, "Threads")."""
 
     # -- hardware -----------------------------------------------------------------------------
     device: str = "auto"
@@ -209,6 +227,7 @@ class RunConfig:
     td3bc_policy_freq: int = 2
     """Actor and target updates once every this many critic updates."""
     td3bc_gamma: float = 0.99
+    """Discount of the critics' targets."""
     td3bc_lr: float = 3e-4
     """Adam learning rate of actor and critics (no weight decay, warm-up or clipping)."""
     td3bc_hidden: int = 256
@@ -260,7 +279,8 @@ class RunConfig:
                      "update_interval", "eval_episodes", "eval_max_steps", "max_timestep"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
-        for name in ("steps", "finetune_steps", "warmup_steps", "eval_every", "log_every", "checkpoint_every"):
+        for name in ("steps", "finetune_steps", "warmup_steps", "eval_every", "log_every", "checkpoint_every",
+                     "num_threads"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         check_device_name(self.device)

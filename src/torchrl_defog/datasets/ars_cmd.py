@@ -16,16 +16,16 @@ HELP = "train an ARS behaviour policy and write datasets/policies/<env>.npz"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--env", required=True, choices=sorted(ENVS))
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--env", required=True, choices=sorted(ENVS), help="MuJoCo env whose policy is trained (required)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the search directions and the env resets")
     for flag, typ in CLI_FLAGS.items():
         p.add_argument("--" + flag.replace("_", "-"), type=typ, default=None,
                        help="default: the env's preset (ARS_PRESETS)")
-    p.add_argument("--max-seconds", type=float, default=None, help="optional wall-clock cap")
+    p.add_argument("--max-seconds", type=float, default=None, help="wall-clock cap in seconds (default: none)")
     p.add_argument("--checkpoint", type=Path, default=None,
-                   help="write the training state here (atomically) every few iterations")
+                   help="write the training state here (atomically) every few iterations (default: no checkpoint)")
     p.add_argument("--resume", action="store_true", help="continue from --checkpoint if it exists")
-    p.add_argument("--out", type=Path, default=None, help="default: the package's policies/")
+    p.add_argument("--out", type=Path, default=None, help="policy file to write (default: the package's policies/<env>.npz)")
     p.add_argument("--reselect-only", action="store_true",
                    help="no training: only re-pick the medium policy of an existing file, among "
                         "its stored checkpoints (those before its current medium)")

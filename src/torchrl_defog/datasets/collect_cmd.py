@@ -6,23 +6,24 @@ import sys
 
 from .registry import ATARI_ENVS, ATARI_LEVELS, ENVS, LEVELS
 
-HELP = "generate a D4RL-like Minari dataset (expert / medium / medium-replay / random)"
+HELP = ("generate a D4RL-like Minari dataset from the shipped behaviour policies (MuJoCo: expert / medium / "
+        "medium-replay / random; Atari: expert / medium / mixed)")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--env", default="hopper", choices=sorted(ENVS) + sorted(ATARI_ENVS))
+    p.add_argument("--env", default="hopper", choices=sorted(ENVS) + sorted(ATARI_ENVS), help="environment")
     p.add_argument(
         "--level", default="medium", choices=list(dict.fromkeys(LEVELS + ATARI_LEVELS)),
         help="MuJoCo: expert / medium / medium-replay / random; Atari: expert / medium / mixed",
     )
     size = p.add_mutually_exclusive_group()
-    size.add_argument("--episodes", type=int, default=None, help="number of episodes")
+    size.add_argument("--episodes", type=int, default=None, help="number of episodes (default: the level's size)")
     size.add_argument(
         "--steps", type=int, default=None,
         help="number of transitions (exact; the last episode is cut). Default: the level's size",
     )
     size.add_argument("--tiny", action="store_true", help="a few hundred steps (tests, demos)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the policy's noise and the env resets")
     p.add_argument(
         "--out", default=None,
         help="root directory of the Minari datasets (default: $MINARI_DATASETS_PATH, "
@@ -59,6 +60,11 @@ def run(args: argparse.Namespace) -> int:
     except (ValueError, FileExistsError, FileNotFoundError) as err:
         print(f"defog collect: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as err:  # Ctrl-C / SIGTERM: the partial dataset was removed on the way out
+        from ..interrupt import exit_code
+
+        print("interrupted: no dataset written (a partial one is never left); rerun the same command to collect it")
+        return exit_code(err)
     print(
         f"wrote {r.dataset_id} to {r.path}\n"
         f"  {r.episodes} episodes, {r.transitions} transitions in {r.seconds:.1f} s\n"

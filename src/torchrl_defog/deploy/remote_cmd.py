@@ -19,12 +19,12 @@ def add_arguments(p) -> None:
     p.add_argument("--loss", type=float, nargs="*", default=[0.0, 0.3, 0.6, 0.9], help="Bernoulli loss rates")
     p.add_argument("--delay-ms", type=float, nargs="*", default=[8.0, 16.0, 32.0], help="mean delays (ms), no loss")
     p.add_argument("--link", action="append", default=[], help="extra link spec (ge:..., trace:FILE), repeatable")
-    p.add_argument("--episodes", type=int, default=2)
-    p.add_argument("--max-steps", type=int, default=500)
+    p.add_argument("--episodes", type=int, default=2, help="episodes per policy and link")
+    p.add_argument("--max-steps", type=int, default=500, help="cap on an episode's steps")
     p.add_argument("--deadline-ms", type=float, default=None, help="reply deadline after a step starts (default: the env's dt)")
     p.add_argument("--operator-timeout", type=float, default=2.0, help="seconds without any reply before the robot gives up")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default="remote")
+    p.add_argument("--seed", type=int, default=0, help="seed of the envs and the links")
+    p.add_argument("--out", default="remote", help="output directory (tables and plot)")
 
 
 def _conditions(args) -> list:

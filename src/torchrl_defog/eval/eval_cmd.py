@@ -10,38 +10,44 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 
 HELP = "evaluate checkpoints across test drop rates (CSV/JSON table and a PNG plot)"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from ..configs import RunConfig, field_docs
+
     p.add_argument("checkpoints", nargs="+", metavar="[NAME=]CHECKPOINT",
                    help="checkpoint files (final.pt / main.pt); NAME= labels the curve")
     p.add_argument("--drop-rates", default=None,
                    help="comma-separated test drop rates (default: each checkpoint's eval_drop_rates, "
                         "0,0.1,...,0.9 unless its run set others)")
     p.add_argument("--markov", default=None, metavar="P_DD",
-                   help="use Markov drops with this p_drop_to_drop (stationary rate = each drop rate)")
+                   help="use Markov drops with this p_drop_to_drop (stationary rate = each drop rate; "
+                        "default: Bernoulli drops)")
     p.add_argument("--random-rate", action="append", default=[], metavar="LOW,HIGH",
                    help="add a condition whose drop rate is drawn per episode from U[LOW, HIGH] (a link whose "
-                        "rate is unknown); repeat for several ranges")
+                        "rate is unknown); repeat for several ranges (default: none)")
     p.add_argument("--exploration-type", default="deterministic",
                    choices=("deterministic", "random", "mode", "mean", "median"),
-                   help="how a stochastic policy acts (TorchRL's set_exploration_type; default deterministic)")
+                   help="how a stochastic policy acts (TorchRL's set_exploration_type)")
     p.add_argument("--env", default=None, help="evaluate on this env (default: the checkpoint's)")
-    p.add_argument("--episodes", type=int, default=10)
-    p.add_argument("--max-steps", type=int, default=1000)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episodes", type=int, default=10, help="episodes per drop condition")
+    p.add_argument("--max-steps", type=int, default=1000, help="cap on an episode's steps")
+    p.add_argument("--seed", type=int, default=0, help="seed of the envs and the drop draws (same seed: same episodes)")
     p.add_argument("--target-return", type=float, default=None, help="default: the checkpoint's")
-    p.add_argument("--out", default="eval", help="output directory")
+    p.add_argument("--out", default="eval", help="output directory: one JSON + CSV per checkpoint, drop_curve.png")
     p.add_argument("--workers", type=int, default=None,
                    help="processes stepping the envs (default: as many as measured faster; same results for any N)")
     p.add_argument("--device", default="cpu", help="where the policies run (cpu, cuda, cuda:N, auto)")
+    p.add_argument("--num-threads", type=int, default=RunConfig.num_threads, metavar="N",
+                   help=field_docs()["num_threads"])
     p.add_argument("--download", action="store_true",
                    help="fetch a checkpoint's Minari dataset from the server when it is not on this machine "
                         "(to normalise with its reference returns)")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def parse_rates(text: str):
@@ -198,8 +204,12 @@ def evaluate_checkpoints(specs, *, drop_rates, episodes, max_steps, seed, target
 
 def run(args: argparse.Namespace) -> int:
     from ..data.minari import DownloadError
+    from ..devices import set_num_threads
+    from ..interrupt import exit_code
 
+    started = time.time()
     try:
+        set_num_threads(args.num_threads)
         rates = None if args.drop_rates is None else parse_rates(args.drop_rates)
         sweeps, png = evaluate_checkpoints(
             args.checkpoints, drop_rates=rates, episodes=args.episodes, max_steps=args.max_steps,
@@ -211,6 +221,11 @@ def run(args: argparse.Namespace) -> int:
     except (ValueError, FileNotFoundError, DownloadError) as err:
         print(f"defog eval: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as err:  # Ctrl-C / SIGTERM: the env workers are shut down on the way out
+        done = sorted(p.name for p in Path(args.out).glob("*.json") if p.stat().st_mtime >= started)
+        print(f"interrupted: {len(done)} checkpoint(s) evaluated, in {args.out}" + (f" ({', '.join(done)})" if done
+              else "") + "; rerun the same command to evaluate again")
+        return exit_code(err)
     print(format_matrix(sweeps) if len(sweeps) > 1 else format_table(sweeps[0].summary()))
     print(f"plot: {png}")
     return 0

@@ -9,9 +9,9 @@ HELP = "plot return versus drop rate from sweep JSON files (seeds averaged per a
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("sweeps", nargs="+", help="JSON files written by `defog eval`")
-    p.add_argument("--out", default="drop_curve.png")
+    p.add_argument("--out", default="drop_curve.png", help="PNG file to write")
     p.add_argument("--normalized", action="store_true", help="plot D4RL-normalised scores")
-    p.add_argument("--title", default=None)
+    p.add_argument("--title", default=None, help="plot title (default: none)")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -22,37 +22,39 @@ def _size(text: str):
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from ..configs import RunConfig, field_docs
+
     p.add_argument("checkpoint", help="a final.pt / main.pt of `defog train`")
     p.add_argument("--env", default=None, help="env name (must match the checkpoint's; default: the checkpoint's)")
     p.add_argument("--drop-rate", type=float, default=0.9, help="Bernoulli drop rate (1.0: blind after frame 0)")
     p.add_argument("--markov", default=None, metavar="P_DD",
-                   help="Markov drops with this p_drop_to_drop (stationary rate = --drop-rate)")
+                   help="Markov drops with this p_drop_to_drop (stationary rate = --drop-rate; default: Bernoulli drops)")
     p.add_argument("--steps", type=int, default=200, help="env steps (frames = steps + 1, fewer if the episode ends)")
     p.add_argument("--seed", type=int, default=0, help="as `defog eval --seed`")
     p.add_argument("--episode", type=int, default=0, help="which episode of `defog eval` to show")
     p.add_argument("--target-return", type=float, default=None, help="default: the checkpoint's")
     p.add_argument("--out", default="run.mp4", help="video (.mp4, or .gif; MP4 without an encoder writes a GIF)")
     p.add_argument("--no-video", action="store_true", help="only write the strip")
-    p.add_argument("--size", type=_size, default=(320, 240), metavar="WxH", help="video frame size (default 320x240)")
+    p.add_argument("--size", type=_size, default=(320, 240), metavar="WxH", help="video frame size (default: 320x240)")
     p.add_argument("--fps", type=float, default=None, help="default: real time, at most 30")
-    p.add_argument("--strip", type=int, default=None, metavar="N", help="also write a PNG strip of N evenly spaced frames")
+    p.add_argument("--strip", type=int, default=None, metavar="N", help="also write a PNG strip of N evenly spaced frames (default: no strip)")
     p.add_argument("--strip-out", default=None, help="strip path (default: <out>_strip.png)")
     p.add_argument("--strip-window", type=_window, default=None, metavar="START:STOP",
-                   help="take the strip's frames from frames START..STOP-1 (e.g. consecutive frames)")
+                   help="take the strip's frames from frames START..STOP-1 (e.g. consecutive frames; default: "
+                        "the whole episode)")
     p.add_argument("--strip-size", type=_size, default=None, metavar="WxH", help="strip frame size (default: --size)")
-    p.add_argument("--no-captions", action="store_true")
-    p.add_argument("--num-threads", type=int, default=None, help="torch threads for the policy")
+    p.add_argument("--no-captions", action="store_true", help="no caption band (step, drop span, dropped or delivered, return) under the frames")
+    p.add_argument("--num-threads", type=int, default=RunConfig.num_threads, metavar="N",
+                   help=field_docs()["num_threads"])
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..devices import set_num_threads
     from .render import RenderUnavailableError, render_checkpoint
 
     process = None
-    if args.num_threads:
-        import torch
-
-        torch.set_num_threads(args.num_threads)
     try:
+        set_num_threads(args.num_threads)
         if args.markov is not None:
             from .eval_cmd import markov_with_rate
 

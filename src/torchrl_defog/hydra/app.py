@@ -152,9 +152,11 @@ def task(cfg: DictConfig) -> dict:
         out = trainer.train()
     except (ConfigError, RunDirError, ValueError, FileNotFoundError, FileExistsError) as err:
         fail(f"{PROG}: error: {' '.join(str(err).split())}")
-    if out["status"] == "interrupted":  # Ctrl-C stops the grid too
+    if out["status"] == "interrupted":  # Ctrl-C / SIGTERM stops the grid too
+        from ..interrupt import exit_code
+
         print(f"{PROG}: interrupted: checkpoint saved in {out_dir}; run the same command to continue", file=sys.stderr)
-        raise SystemExit(130)
+        raise SystemExit(exit_code())
     trained = time.perf_counter() - t0
     log.info("%s %s: %s", run_cfg.method, out_dir, out["status"])
     swept = _drop_sweep(cfg, run_cfg, out_dir) if cfg.drop_sweep.enabled else []
@@ -316,9 +318,16 @@ def main(argv: Optional[Sequence[str]] = None) -> None:
         if error:
             print(error, file=sys.stderr)
             raise SystemExit(2)
+    from ..interrupt import exit_code, sigterm_as_interrupt
+
     saved = sys.argv
     sys.argv = [PROG] + args
     try:
-        hydra.main(version_base="1.3", config_path=f"pkg://{CONFIG_MODULE}", config_name=CONFIG_NAME)(task)()
+        with sigterm_as_interrupt():  # SIGTERM saves as Ctrl-C does, exit status 143
+            hydra.main(version_base="1.3", config_path=f"pkg://{CONFIG_MODULE}", config_name=CONFIG_NAME)(task)()
+    except KeyboardInterrupt as err:  # outside a training (a sweep, a dataset being written): what is done stays
+        print(f"{PROG}: interrupted: run the same command to continue (finished runs and sweeps are kept)",
+              file=sys.stderr)
+        raise SystemExit(exit_code(err)) from None
     finally:
         sys.argv = saved

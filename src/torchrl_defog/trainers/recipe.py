@@ -25,6 +25,7 @@ import torch
 from .._registry import family_for
 from ..agents import Agent, _inference_policy, build_policy, load_agent  # noqa: F401  (re-exported: old imports)
 from ..configs import METHODS, RunConfig
+from ..devices import set_num_threads
 from ..families import trunk_kwargs  # noqa: F401  (moved there; re-exported for old imports)
 from ..lock import locked_run
 from .algorithms.base import Run, drop_schedule
@@ -166,8 +167,7 @@ def _train_run(cfg: RunConfig, out_dir: Union[str, Path], *, resume: bool, progr
     if dist.enabled and not method.supports_ddp:
         raise NotImplementedError(f"method {cfg.method!r} trains on one process; launch it without torchrun")
     resume = _prepare_out_dir(out_dir, dist, resume)
-    if cfg.num_threads:
-        torch.set_num_threads(cfg.num_threads)
+    set_num_threads(cfg.num_threads)
     ckpt_path = out_dir / "checkpoint.pt"
 
     data, stats, info = family.load_data(cfg)

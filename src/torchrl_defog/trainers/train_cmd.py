@@ -9,24 +9,29 @@ HELP = "train DeFog or a baseline from a preset (any config field overridable)"
 
 
 def add_config_arguments(p: argparse.ArgumentParser) -> None:
-    """``--preset`` plus one ``--<field>`` flag per :class:`RunConfig` field and ``--set k=v``."""
-    from ..configs import RunConfig
+    """``--preset`` plus one ``--<field>`` flag per :class:`RunConfig` field and ``--set k=v``;
+    each flag's help is its field's documentation and the default preset's value."""
+    from ..configs import RunConfig, field_docs, get_preset
 
-    p.add_argument("--preset", default="hopper-medium-small",
-                   help="preset name (see `defog train --list-presets`)")
+    default_preset = "hopper-medium-small"
+    p.add_argument("--preset", default=default_preset,
+                   help="preset name (`defog train --list-presets` prints them); the fields below override it")
     p.add_argument("--list-presets", action="store_true", help="print the preset names and exit")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                   help="override a config field (repeatable)")
+                   help="override a config field (repeatable; the same as --FIELD VALUE)")
     g = p.add_argument_group("config fields (override the preset)")
-    defaults = RunConfig()
+    defaults, docs = get_preset(default_preset), field_docs(RunConfig)
     for f in fields(RunConfig):
         if f.name == "preset":  # chosen by --preset above
             continue
         flag = f"--{f.name.replace('_', '-')}"
-        if isinstance(getattr(defaults, f.name), bool):  # `--compile` alone means true
-            g.add_argument(flag, dest=f"cfg_{f.name}", default=None, metavar="V", nargs="?", const="true")
+        value = getattr(defaults, f.name)
+        shown = ",".join(str(x) for x in value) if isinstance(value, (list, tuple)) else value
+        text = f"{docs.get(f.name, '')} Default: the preset's ({default_preset}: {shown})".replace("%", "%%")
+        if isinstance(value, bool):  # `--compile` alone means true
+            g.add_argument(flag, dest=f"cfg_{f.name}", default=None, metavar="V", nargs="?", const="true", help=text)
         else:
-            g.add_argument(flag, dest=f"cfg_{f.name}", default=None, metavar="V")
+            g.add_argument(flag, dest=f"cfg_{f.name}", default=None, metavar="V", help=text)
 
 
 def config_from_args(args: argparse.Namespace):
@@ -47,12 +52,13 @@ def config_from_args(args: argparse.Namespace):
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_config_arguments(p)
-    p.add_argument("--out", required=False, default=None, help="run directory")
+    p.add_argument("--out", required=False, default=None,
+                   help="run directory (required, default: none): checkpoint.pt, main.pt, final.pt, config.json, logs/")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     p.add_argument("--download", action="store_true",
                    help="fetch the dataset (--dataset, a Minari hub id such as mujoco/hopper/medium-v0) from "
                         "the Minari server into --dataset-root first, unless it is there")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def fetch_dataset(cfg) -> None:
@@ -86,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
         print("defog train: error: --out is required", file=sys.stderr)
         return 2
     from ..data.minari import DownloadError
+    from ..interrupt import exit_code
     from .recipe import train_run
 
     try:
@@ -97,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if out.get("interrupted"):
         print(f"interrupted: checkpoint saved to {out['checkpoint']} (continue with --resume)")
-        return 130
+        return exit_code()
     print(f"trained {cfg.method} on {cfg.dataset_id}: final model {out['final']}")
     if "online" in out:
         o = out["online"]

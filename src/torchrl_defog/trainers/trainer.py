@@ -40,6 +40,8 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.trainers import OptimizationStepper, Trainer
 
+from ..interrupt import raise_pending, stop_at_step_boundaries
+
 __all__ = ["OfflineTrainer", "StepLogs", "make_optimizer", "warmup_schedule", "sum_losses"]
 
 STAGES = ("pre_step", "batch_process", "post_loss", "post_optim", "post_step", "end")
@@ -167,6 +169,7 @@ class _OfflineBatches:
     def __iter__(self):
         tr = self.trainer
         while tr.step < tr.total_steps and not tr._stop_training:
+            raise_pending()  # a Ctrl-C / SIGTERM of the last step stops the run here, between two steps
             batch = tr._optim_batch = tr.next_batch()
             self.count += 1
             # TORCHRL WORKAROUND: Trainer.train counts a collected batch's frames as
@@ -527,8 +530,9 @@ class OfflineTrainer:
         return self._ddp
 
     def train(self) -> None:
-        """Run until ``total_steps`` in :attr:`loop`; Ctrl-C fires the ``end`` hooks (which
-        checkpoint) and returns."""
+        """Run until ``total_steps`` in :attr:`loop`; Ctrl-C (or SIGTERM, under
+        :func:`~torchrl_defog.interrupt.sigterm_as_interrupt`) ends the step under way, then fires
+        the ``end`` hooks (which checkpoint) and returns."""
         if self.progress:
             from tqdm.auto import tqdm
 
@@ -539,7 +543,8 @@ class OfflineTrainer:
         self._batches.count = loop.collected_frames = loop._optim_count = self.step  # a resumed run
         self._compile_modules()
         try:
-            loop.train()
+            with stop_at_step_boundaries():
+                loop.train()
             self.flush_checks()
         except KeyboardInterrupt:
             self.interrupted = True
