@@ -121,6 +121,9 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
         self._closed = False
         ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
         try:
+            # shard 0 first: the env's modules are imported (and their one-time probes run) here,
+            # and forked workers inherit them instead of each importing them again
+            self._local = _Shard(env_id, seeds[self._slices[0]])
             for sl in self._slices[1:]:
                 parent, child = ctx.Pipe()
                 proc = ctx.Process(target=_worker, args=(child, env_id, seeds[sl]), daemon=True)
@@ -128,7 +131,6 @@ class ShardedVectorEnv(gym.vector.VectorEnv):
                 child.close()
                 self._conns.append(parent)
                 self._procs.append(proc)
-            self._local = _Shard(env_id, seeds[self._slices[0]])
             for i in range(len(self._conns)):
                 self._recv(i)  # spaces: the worker is up
         except BaseException:
