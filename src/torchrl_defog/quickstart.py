@@ -130,9 +130,13 @@ def _stages(args, base, out: Path, rates, progress: bool, t0: float) -> int:
 
 def main(argv=None) -> int:
     """``python -m torchrl_defog.quickstart ARGS``: ``defog quickstart ARGS``."""
-    from .cli import main as defog
+    from .interrupt import sigterm_as_interrupt
 
-    return defog(["quickstart", *(sys.argv[1:] if argv is None else argv)])
+    p = argparse.ArgumentParser(prog="defog quickstart", description=HELP)
+    add_arguments(p)
+    args = p.parse_args(argv)
+    with sigterm_as_interrupt():
+        return run(args)
 
 
 if __name__ == "__main__":
