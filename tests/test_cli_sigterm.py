@@ -34,7 +34,7 @@ def _state_equal(a: dict, b: dict) -> bool:
 def test_defog_train_sigterm_at_a_random_moment_saves_and_resumes_exactly(tiny_dataset_root, tmp_path):
     out, ref = tmp_path / "run", tmp_path / "ref"
     args = _tiny(tiny_dataset_root, out, "--steps", "40", "--finetune-steps", "20")
-    proc = subprocess.Popen([sys.executable, str(SLOW), "0.02", *args], env=ENV, text=True,
+    proc = subprocess.Popen([sys.executable, str(SLOW), "0.02", "defog", *args], env=ENV, text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     assert proc.stdout.readline().startswith("TRAINING")
     time.sleep(random.Random(0).uniform(0.05, 0.6))  # somewhere in the 60 steps (25 ms each)
