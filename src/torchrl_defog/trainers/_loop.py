@@ -17,6 +17,8 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.trainers import OptimizationStepper, Trainer
 
+from ..interrupt import raise_pending
+
 if TYPE_CHECKING:
     from .trainer import OfflineTrainer
 
@@ -58,6 +60,7 @@ class _OfflineBatches:
     def __iter__(self):
         tr = self.trainer
         while tr.step < tr.total_steps and not tr._stop_training:
+            raise_pending()  # a Ctrl-C / SIGTERM of the last step stops the run here, between two steps
             batch = tr._optim_batch = tr.next_batch()
             self.count += 1
             # TORCHRL WORKAROUND: Trainer.train counts a collected batch's frames as

@@ -13,12 +13,11 @@ HELP = "train a dynamics model on a dataset (the predictor of lost frames) and r
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from .dynamics import DynamicsConfig
 
-    p.formatter_class = argparse.ArgumentDefaultsHelpFormatter
     p.add_argument("--env", default="hopper", help="environment short name (hopper, walker2d, halfcheetah)")
     p.add_argument("--level", default="medium", help="dataset level (expert, medium, medium-replay, ...)")
     p.add_argument("--dataset", default=None,
-                   help="a Minari dataset id or path instead of defog/<env>/<level>-v0")
-    p.add_argument("--dataset-root", default=None, help="where dataset ids are looked up (Minari's default if unset)")
+                   help="a Minari dataset id or path (default: defog/<env>/<level>-v0)")
+    p.add_argument("--dataset-root", default=None, help="where dataset ids are looked up (default: Minari's, $MINARI_DATASETS_PATH)")
     p.add_argument("--out", required=True, help="directory for dynamics.pt (weights-only) and dynamics.json")
     p.add_argument("--device", default="cpu", help="torch device to train on")
     p.add_argument("--num-threads", type=int, default=1, help="torch threads (0: torch's default, every core)")

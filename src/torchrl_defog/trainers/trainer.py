@@ -42,6 +42,7 @@ from tensordict import TensorDictBase
 from ._optim import StepLogs, make_optimizer, sum_losses, warmup_schedule
 from ._loop import TORCHRL_STAGES, _OfflineBatches, _takes_no_argument, _TorchRLLoop, _UpdateStepper
 from ._trainer_state import load_trainer_state, trainer_state
+from ..interrupt import stop_at_step_boundaries
 
 __all__ = ["OfflineTrainer", "StepLogs", "make_optimizer", "warmup_schedule", "sum_losses"]
 
@@ -395,8 +396,9 @@ class OfflineTrainer:
         return self._ddp
 
     def train(self) -> None:
-        """Run until ``total_steps`` in :attr:`loop`; Ctrl-C fires the ``end`` hooks (which
-        checkpoint) and returns."""
+        """Run until ``total_steps`` in :attr:`loop`; Ctrl-C (or SIGTERM, under
+        :func:`~torchrl_defog.interrupt.sigterm_as_interrupt`) ends the step under way, then fires
+        the ``end`` hooks (which checkpoint) and returns."""
         if self.progress:
             from tqdm.auto import tqdm
 
@@ -407,7 +409,8 @@ class OfflineTrainer:
         self._batches.count = loop.collected_frames = loop._optim_count = self.step  # a resumed run
         self._compile_modules()
         try:
-            loop.train()
+            with stop_at_step_boundaries():
+                loop.train()
             self.flush_checks()
         except KeyboardInterrupt:
             self.interrupted = True
