@@ -31,9 +31,29 @@ extensions = [
     "sphinx.ext.napoleon",
     "sphinx.ext.viewcode",
     "myst_parser",
+    "sphinx_gallery.gen_gallery",
 ]
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
-exclude_patterns = ["_build", "probe_hcmr/*", "atari/*.json"]
+exclude_patterns = ["_build", "probe_hcmr/*", "atari/*.json", "tutorials/*.ipynb", "tutorials/*.py"]
+
+# -- the tutorials: executed when the site builds (sphinx-gallery, as TorchRL's are) -----------
+# Sources are the scripts in the repository's tutorials/ folder; each runs top to bottom at build
+# time and its figures and printed output are put on the page. An error stops the build.
+sphinx_gallery_conf = {
+    "examples_dirs": str(ROOT / "tutorials"),
+    "gallery_dirs": "tutorials",
+    "filename_pattern": r".*\.py$",  # every tutorial is executed, not only plot_*.py
+    "abort_on_example_error": True,
+    "download_all_examples": False,
+    "remove_config_comments": True,
+    "show_memory": False,
+    "show_signature": False,
+    "line_numbers": False,
+    "reset_modules": ("matplotlib",),
+    "image_scrapers": ("matplotlib",),
+    "matplotlib_animations": False,
+    "write_computation_times": True,
+}
 root_doc = "index"
 templates_path = ["_templates"]
 
@@ -43,6 +63,9 @@ autosummary_imported_members = True
 autodoc_default_options = {"members": True, "show-inheritance": True, "member-order": "bysource"}
 autodoc_typehints = "signature"
 autodoc_typehints_format = "short"
+# A method the package overrides without a docstring of its own is not documented with
+# TorchRL's (e.g. Transform.forward's example of another transform): it is left out.
+autodoc_inherit_docstrings = False
 autodoc_mock_imports = ["hydra_plugins"]
 napoleon_google_docstring = True
 napoleon_numpy_docstring = False
@@ -72,14 +95,33 @@ nitpick_ignore_regex = [
 
 # -- HTML ------------------------------------------------------------------------------------
 html_theme = "pydata_sphinx_theme"
-html_title = "torchrl_defog"
-html_static_path: list = []
+html_title = f"torchrl_defog {release}"
+html_static_path = ["_static"]
+html_css_files = ["defog.css"]
+
+
+def _repository_url() -> str | None:
+    """The ``Repository`` entry of ``[project.urls]`` in pyproject.toml (one place for it)."""
+    try:
+        import tomllib
+    except ImportError:  # Python 3.10
+        return None
+    urls = tomllib.loads((ROOT / "pyproject.toml").read_text()).get("project", {}).get("urls", {})
+    return urls.get("Repository")
+
+
+REPOSITORY = _repository_url()
 html_theme_options = {
+    # the version beside the name in the header, as TorchRL's site shows its own
+    "logo": {"text": f"torchrl_defog {release}"},
     "navigation_depth": 3,
-    "header_links_before_dropdown": 5,
+    "header_links_before_dropdown": 6,
     "show_toc_level": 2,
-    "secondary_sidebar_items": ["page-toc"],
+    "secondary_sidebar_items": ["page-toc", "sourcelink"],
     "footer_start": ["copyright"],
+    "footer_end": ["sphinx-version"],
+    "icon_links": ([{"name": "Source repository", "url": REPOSITORY, "icon": "fa-brands fa-github"}]
+                   if REPOSITORY else []),
 }
 myst_heading_anchors = 3
 myst_enable_extensions = ["colon_fence"]
@@ -242,13 +284,56 @@ def _drop_type_docstrings(app, what, name, obj, options, lines):
             lines[:] = []
 
 
+def _public_bases(app, name, obj, options, bases):
+    # "Bases: _DropStreams, Transform" names a private helper the reader cannot import: a
+    # private base is replaced by its own bases, so the page shows what the class is to a user
+    out = []
+    todo = list(bases)
+    while todo:
+        base = todo.pop(0)
+        if base.__name__.startswith("_") and base is not object:
+            todo[:0] = [b for b in base.__bases__ if b is not object]
+        elif base not in out:
+            out.append(base)
+    bases[:] = out
+
+
+_SECTION = re.compile(r"^(Args|Arguments|Keyword Args|Attributes|Returns|Yields|Raises|Examples?|Note|Notes|"
+                      r"Warning|Warnings|See Also|Reference|References|Methods|Todo)\s*:\s*$")
+
+
+def _example_first(app, what, name, obj, options, lines):
+    # A class or function page opens with its summary sentence and its example, as TorchRL's
+    # do; the explanation, the arguments and the rest follow. The docstrings keep their own
+    # order (summary, prose, Args, Examples): only the page moves the "Examples:" section up.
+    if what not in ("class", "function") or not lines:
+        return
+    start = next((i for i, line in enumerate(lines) if re.fullmatch(r"Examples?\s*:\s*", line)), None)
+    if start is None:
+        return
+    end = next((i for i in range(start + 1, len(lines))
+                if lines[i] and not lines[i][0].isspace() and _SECTION.match(lines[i])), len(lines))
+    summary_end = next((i for i, line in enumerate(lines) if not line.strip()), len(lines))
+    if start <= summary_end + 1:
+        return
+    example = lines[start:end]
+    while example and not example[-1].strip():
+        example.pop()
+    rest = lines[:start] + lines[end:]
+    lines[:] = rest[:summary_end] + [""] + example + [""] + rest[summary_end:]
+
+
 def _link_included_reports(app, relative_path, parent_docname, content):
     # RESULTS.md links the grid's full report by its path in the repository; on the site that
     # report is its own page
     content[0] = content[0].replace("](results/base/RESULTS.md", "](docs/results_report.md")
+    # the changelog (at the repository root) links the results page by its file there
+    content[0] = content[0].replace("](RESULTS.md)", "](docs/results.md)")
 
 
 def setup(app):
     app.connect("include-read", _link_included_reports)
     app.connect("missing-reference", _resolve_reexport)
     app.connect("autodoc-process-docstring", _drop_type_docstrings, priority=100)
+    app.connect("autodoc-process-docstring", _example_first, priority=50)  # before napoleon (500)
+    app.connect("autodoc-process-bases", _public_bases)
