@@ -99,23 +99,28 @@ def make_env(cfg: Config, obs_loc, obs_std, drop_rate: float, seed: int):
     base = GymEnv(cfg.env_name, device="cpu")
     base.set_seed(seed)
     env = TransformedEnv(base)
-    env.append_transform(RewardScaling(loc=0, scale=cfg.reward_scaling, in_keys=["reward"], standard_normal=False))
-    env.append_transform(TargetReturn(cfg.eval_target_return * cfg.reward_scaling, out_keys=["return_to_go"],
-                                      mode="reduce"))
-    # DEFOG: frames are lost here, after TargetReturn and before anything derives *_cat copies:
-    # a dropped step repeats the last delivered observation and return-to-go, drop_span counts
-    env.append_transform(FrameDropTransform(drop_rate=drop_rate, in_keys=["observation", "return_to_go"],
-                                            seed=seed))
+    env.append_transform(RewardScaling(loc=0, scale=cfg.reward_scaling, in_keys=["reward"],
+                                       standard_normal=False))
+    env.append_transform(TargetReturn(cfg.eval_target_return * cfg.reward_scaling,
+                                      out_keys=["return_to_go"], mode="reduce"))
+    # DEFOG: frames are lost here, after TargetReturn and before anything derives *_cat
+    # copies: a dropped step repeats the last delivered observation and return-to-go,
+    # drop_span counts the steps since it
+    env.append_transform(FrameDropTransform(drop_rate=drop_rate,
+                                            in_keys=["observation", "return_to_go"], seed=seed))
     env.append_transform(TensorDictPrimer(action=base.action_spec))
     env.append_transform(DoubleToFloat())
-    env.append_transform(ObservationNorm(loc=obs_loc, scale=obs_std, in_keys="observation", standard_normal=True))
+    env.append_transform(ObservationNorm(loc=obs_loc, scale=obs_std, in_keys="observation",
+                                         standard_normal=True))
     env.append_transform(UnsqueezeTransform(
         -2,
-        in_keys=["observation", "action", "return_to_go", "drop_span"],  # DEFOG: + drop_span
-        out_keys=["observation_cat", "action_cat", "return_to_go_cat", "drop_span_cat"],  # DEFOG: + drop_span_cat
+        # DEFOG: + drop_span, + drop_span_cat
+        in_keys=["observation", "action", "return_to_go", "drop_span"],
+        out_keys=["observation_cat", "action_cat", "return_to_go_cat", "drop_span_cat"],
     ))
     env.append_transform(CatFrames(
-        in_keys=["observation_cat", "action_cat", "return_to_go_cat", "drop_span_cat"],  # DEFOG: + drop_span_cat
+        # DEFOG: + drop_span_cat
+        in_keys=["observation_cat", "action_cat", "return_to_go_cat", "drop_span_cat"],
         N=cfg.stacked_frames, dim=-2, padding="constant",
     ))
     return env
