@@ -323,6 +323,48 @@ def _example_first(app, what, name, obj, options, lines):
     lines[:] = rest[:summary_end] + [""] + example + [""] + rest[summary_end:]
 
 
+# -- names in the guides and results link to their API pages ---------------------------------
+# The guides, the results and the changelog write the package's names as code (`FrameDropTransform`,
+# `make_defog_buffer(data, ...)`), and most of them are also read on the repository's web view,
+# where a MyST role would show as raw text. On the site each such literal that names a public
+# object of the API reference (or calls it) becomes a link to that object's page, as a
+# ``{py:obj}`` role would; a literal that names nothing documented, or more than one object,
+# stays plain code. Explicit roles work as well and are used where a page is the site's own.
+_NAME = re.compile(r"(?:torchrl_defog\.[\w.]*\.)?([A-Za-z_]\w*)(\.[A-Za-z_]\w*)?(\(.*\))?")
+
+
+def _api_pages(env) -> dict:
+    """short name -> (docname, anchor) of every object with its own API page, if unique."""
+    found: dict = {}
+    for full, entry in env.get_domain("py").objects.items():
+        if entry.docname == f"api/generated/{full}" and entry.objtype in ("class", "function", "exception",
+                                                                          "data"):
+            found.setdefault(full.rsplit(".", 1)[-1], set()).add((entry.docname, entry.node_id, full))
+    return {name: next(iter(v)) for name, v in found.items() if len(v) == 1}
+
+
+def _link_names(app, doctree, fromdocname):
+    from docutils import nodes
+    from sphinx import addnodes
+
+    pages = getattr(app.env, "_defog_api_pages", None)
+    if pages is None:
+        pages = app.env._defog_api_pages = _api_pages(app.env)
+    for lit in list(doctree.findall(nodes.literal)):
+        if isinstance(lit.parent, (nodes.reference, addnodes.pending_xref, nodes.literal_block)):
+            continue
+        m = _NAME.fullmatch(lit.astext().strip())
+        if not m or m.group(1) not in pages:
+            continue
+        docname, anchor, full = pages[m.group(1)]
+        if docname == fromdocname:
+            continue
+        uri = app.builder.get_relative_uri(fromdocname, docname)
+        ref = nodes.reference("", "", internal=True, refuri=f"{uri}#{anchor}", reftitle=full)
+        lit.replace_self(ref)
+        ref += lit
+
+
 def _link_included_reports(app, relative_path, parent_docname, content):
     # RESULTS.md links the grid's full report by its path in the repository; on the site that
     # report is its own page
@@ -337,3 +379,4 @@ def setup(app):
     app.connect("autodoc-process-docstring", _drop_type_docstrings, priority=100)
     app.connect("autodoc-process-docstring", _example_first, priority=50)  # before napoleon (500)
     app.connect("autodoc-process-bases", _public_bases)
+    app.connect("doctree-resolved", _link_names)
