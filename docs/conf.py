@@ -371,6 +371,7 @@ def _link_included_reports(app, relative_path, parent_docname, content):
     content[0] = content[0].replace("](results/base/RESULTS.md", "](docs/results_report.md")
     # the changelog (at the repository root) links the results page by its file there
     content[0] = content[0].replace("](RESULTS.md)", "](docs/results.md)")
+    content[0] = content[0].replace("](CHANGELOG.md)", "](docs/changelog.md)")
 
 
 def setup(app):

@@ -1,7 +1,7 @@
 """Behaviour policies (ARS) and D4RL-like Minari datasets for Hopper, HalfCheetah and Walker2d.
 
-See ``README.md`` next to this file for the levels, default sizes and how the shipped policies
-were trained. The generator (gymnasium, Minari, TorchRL) is imported on first use, so that the
+The levels, their default sizes and how the shipped policies were trained are in the user
+guide's datasets page (``docs/guides/datasets.md``). The generator (gymnasium, Minari, TorchRL) is imported on first use, so that the
 ``defog`` command line and the registry stay cheap to import.
 """
 from .._lazy import lazy_exports
