@@ -119,13 +119,15 @@ def make_defog_buffer(
 
         Entry names as TorchRL's sota ``dt.py`` gives them, for its ``DTLoss`` set-up:
 
-        >>> rb = make_defog_buffer(data, context_len=20, batch_size=8, drop_rate=0.8, seed=0, keys={
+        >>> rb = make_defog_buffer(data, context_len=20, batch_size=8, drop_rate=0.8, seed=0,
+        ...                        keys={
         ...     "observation": "observation_cat", "action": "action_cat",
         ...     "return_to_go": "return_to_go_cat", "drop_span": "drop_span_cat"})
         >>> batch = rb.sample()
         >>> sorted(k for k in batch.keys() if k.endswith("_cat"))
         ['action_cat', 'drop_span_cat', 'observation_cat', 'return_to_go_cat']
-        >>> [k for k in ("observation", "action", "return_to_go", "drop_span") if k in batch.keys()]
+        >>> [k for k in ("observation", "action", "return_to_go",
+        ...              "drop_span") if k in batch.keys()]
         []
     """
     check_flat_data(data)
@@ -208,7 +210,8 @@ def make_transition_buffer(data: TensorDictBase, *, batch_size: int, **kwargs) -
         ...     "observation": torch.arange(n, dtype=torch.float32).unsqueeze(-1),
         ...     "action": torch.zeros(n, 3),
         ...     "episode": torch.arange(n) // 50,
-        ...     ("next", "observation"): torch.arange(1, n + 1, dtype=torch.float32).unsqueeze(-1),
+        ...     ("next", "observation"): torch.arange(1, n + 1,
+        ...                                           dtype=torch.float32).unsqueeze(-1),
         ...     ("next", "reward"): torch.ones(n, 1),
         ...     ("next", "done"): (torch.arange(n) % 50 == 49).unsqueeze(-1),
         ... }, [n])

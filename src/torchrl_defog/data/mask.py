@@ -135,7 +135,8 @@ class DropState:
         >>> import torch
         >>> from torchrl_defog.data import DropState, TrajectoryIndex
         >>> state = DropState(("collector", "mask"))
-        >>> state.attach(TrajectoryIndex.from_starts(torch.tensor([True, False, False, True, False])))
+        >>> starts = torch.tensor([True, False, False, True, False])
+        >>> state.attach(TrajectoryIndex.from_starts(starts))
         >>> state.set_mask(torch.tensor([False, True, True, False, True]))
         >>> state.span.tolist()
         [0, 1, 2, 0, 1]

@@ -133,7 +133,8 @@ class FrameDropSampler(Sampler):
         ...     "episode": torch.arange(n) // 25,
         ... }, [n])
         >>> sampler = FrameDropSampler(8, drop_rate=0.5, update_interval=10, seed=0)
-        >>> rb = TensorDictReplayBuffer(storage=FrameDropStorage(data), sampler=sampler, batch_size=4)
+        >>> rb = TensorDictReplayBuffer(storage=FrameDropStorage(data), sampler=sampler,
+        ...                             batch_size=4)
         >>> batch = rb.sample()
         >>> batch.shape
         torch.Size([4, 8])
@@ -144,7 +145,8 @@ class FrameDropSampler(Sampler):
         True
         >>> sampler.set_keys(drop_span="drop_span_cat", observation="observation_cat")
         >>> batch = rb.sample()
-        >>> "drop_span_cat" in batch.keys(), "drop_span" in batch.keys(), batch["observation_cat"].shape
+        >>> keys = batch.keys()
+        >>> "drop_span_cat" in keys, "drop_span" in keys, batch["observation_cat"].shape
         (True, False, torch.Size([4, 8, 1]))
     """
 
@@ -258,7 +260,8 @@ class FrameDropSampler(Sampler):
             ...     "episode": torch.arange(40) // 20, ("next", "reward"): torch.ones(40, 1)}, [40])
             >>> rb = make_defog_buffer(data, context_len=5, batch_size=2, drop_rate=0.5, seed=0)
             >>> rb.sampler.set_keys(mask="mask", return_to_go="return_to_go_cat")
-            >>> sorted(k for k in rb.sample().keys() if k in ("mask", "collector", "return_to_go_cat"))
+            >>> sorted(k for k in rb.sample().keys() if k in ("mask", "collector",
+            ...                                               "return_to_go_cat"))
             ['mask', 'return_to_go_cat']
             >>> rb.sampler.set_keys(mask=None)  # back to ("collector", "mask")
             >>> rb.sampler.tensor_keys.mask

@@ -83,7 +83,8 @@ class FrameDropStorage(TensorStorage):
         >>> import torch
         >>> from tensordict import TensorDict
         >>> from torchrl_defog.data import FrameDropStorage
-        >>> data = TensorDict({"observation": torch.zeros(10, 3), "return_to_go": torch.zeros(10, 1),
+        >>> data = TensorDict({"observation": torch.zeros(10, 3),
+        ...                    "return_to_go": torch.zeros(10, 1),
         ...                    "episode": torch.zeros(10, dtype=torch.long)}, [10])
         >>> storage = FrameDropStorage(data, placeholder="zeros")
         >>> len(storage), storage.placeholder

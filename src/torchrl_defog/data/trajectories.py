@@ -180,7 +180,8 @@ def add_trajectory_keys(
         >>> from tensordict import TensorDict
         >>> from torchrl_defog.data import add_trajectory_keys
         >>> td = TensorDict({"episode": torch.tensor([0, 0, 0, 1, 1]),
-        ...                  ("next", "reward"): torch.tensor([[1.], [2.], [3.], [4.], [5.]])}, [5])
+        ...                  ("next", "reward"): torch.tensor([[1.], [2.], [3.], [4.],
+        ...                                                    [5.]])}, [5])
         >>> out = add_trajectory_keys(td)
         >>> out["timestep"].squeeze(-1).tolist(), out["return_to_go"].squeeze(-1).tolist()
         ([0, 1, 2, 0, 1], [6.0, 5.0, 3.0, 9.0, 5.0])

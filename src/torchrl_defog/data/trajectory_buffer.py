@@ -43,7 +43,8 @@ def relabel_return_to_go(traj: TensorDictBase) -> TensorDictBase:
         >>> from tensordict import TensorDict
         >>> from torchrl_defog.data.trajectory_buffer import relabel_return_to_go
         >>> traj = TensorDict({("next", "reward"): torch.tensor([[1.], [2.], [3.]]),
-        ...                    "return_to_go": torch.full((3, 1), 7200.0)}, [3])  # the exploration target
+        ...                    # the exploration target
+        ...                    "return_to_go": torch.full((3, 1), 7200.0)}, [3])
         >>> relabel_return_to_go(traj)["return_to_go"].squeeze(-1).tolist()
         [6.0, 5.0, 3.0]
     """
@@ -112,7 +113,8 @@ class TrajectoryReplayBuffer:
         >>> from tensordict import TensorDict
         >>> from torchrl_defog.data.trajectory_buffer import TrajectoryReplayBuffer
         >>> def traj(length, r):
-        ...     return TensorDict({"observation": torch.randn(length, 4), "action": torch.zeros(length, 2),
+        ...     return TensorDict({"observation": torch.randn(length, 4),
+        ...                        "action": torch.zeros(length, 2),
         ...                        ("next", "reward"): torch.full((length, 1), r)}, [length])
         >>> rb = TrajectoryReplayBuffer(2, context_len=5, batch_size=3, drop_rate=0.5, seed=0)
         >>> rb.extend([traj(10, 1.0), traj(8, 2.0), traj(12, 3.0)])  # the first one is evicted

@@ -315,7 +315,8 @@ class DeFogController(_Streaming):
         >>> from torchrl_defog.deploy import DeFogController
         >>> cfg = DeFogActor.default_config()
         >>> cfg.n_embd, cfg.n_layer, cfg.n_head, cfg.n_inner = 32, 1, 1, 64
-        >>> ctrl = DeFogController(make_defog_policy(DeFogActor(4, 2, cfg, max_drop_span=20)), context_len=5)
+        >>> ctrl = DeFogController(make_defog_policy(DeFogActor(4, 2, cfg, max_drop_span=20)),
+        ...                        context_len=5)
         >>> a = ctrl.reset(torch.zeros(4), target_return=100.0)  # step 0's action
         >>> a = ctrl.act(torch.randn(4), reward=1.0)
         >>> a = ctrl.act(None, reward=1.0)          # lost frame: span 1

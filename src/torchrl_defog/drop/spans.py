@@ -66,7 +66,8 @@ def arrival_spans(
         >>> import torch
         >>> from torchrl_defog.drop import arrival_spans
         >>> # frame 1 is 2 steps late (arrives at 3), frame 2 on time, frame 4 lost
-        >>> arrival_spans(torch.tensor([0, 2, 0, 0, 0, 0]), dropped=torch.tensor([0, 0, 0, 0, 1, 0]).bool())
+        >>> dropped = torch.tensor([0, 0, 0, 0, 1, 0]).bool()
+        >>> arrival_spans(torch.tensor([0, 2, 0, 0, 0, 0]), dropped=dropped)
         tensor([0, 1, 0, 0, 1, 0])
     """
     delay = torch.as_tensor(delay, dtype=torch.long)

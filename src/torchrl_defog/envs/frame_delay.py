@@ -58,9 +58,11 @@ class FrameDelayTransform(Transform):
         >>> import torch
         >>> from torchrl.envs import GymEnv, TransformedEnv
         >>> from torchrl_defog.envs import FrameDelayTransform
-        >>> env = TransformedEnv(GymEnv("Pendulum-v1"), FrameDelayTransform(3, delays=[0, 2, 0, 0, 3, 2, 0, 0]))
+        >>> delay = FrameDelayTransform(3, delays=[0, 2, 0, 0, 3, 2, 0, 0])
+        >>> env = TransformedEnv(GymEnv("Pendulum-v1"), delay)
         >>> td = env.rollout(7)
-        >>> td["next", "drop_span"].squeeze(-1).tolist()  # frame 1 arrives at 3; frames 4, 5 at 7
+        >>> # frame 1 arrives at 3; frames 4, 5 at 7
+        >>> td["next", "drop_span"].squeeze(-1).tolist()
         [1, 0, 0, 1, 2, 0, 0]
     """
 

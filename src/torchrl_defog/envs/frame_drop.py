@@ -160,6 +160,7 @@ class FrameDropTransform(_DropStreams, Transform):
         workers copies them to the workers at each step (one extra copy of the observation).
 
     Examples:
+        >>> import textwrap
         >>> import torch
         >>> from torchrl.envs import Compose, GymEnv, TargetReturn, TransformedEnv
         >>> from torchrl_defog import FrameDropTransform
@@ -179,30 +180,41 @@ class FrameDropTransform(_DropStreams, Transform):
         >>> dropped = data["next", "frame_dropped"].squeeze(-1)
         >>> bool((nxt[dropped] == obs[dropped]).all())
         True
-        >>> # ... and the return-to-go is target minus the true reward up to the last delivered frame
+        >>> # ... and the return-to-go is target minus the true reward up to the last
+        >>> # delivered frame
         >>> reward = data["next", "reward"].squeeze(-1)
-        >>> true_rtg = torch.cat([torch.tensor([3600.0]), 3600.0 - reward.cumsum(0)])  # frames 0..10
+        >>> # frames 0..10
+        >>> true_rtg = torch.cat([torch.tensor([3600.0]), 3600.0 - reward.cumsum(0)])
         >>> last_delivered = torch.arange(1, 11) - data["next", "drop_span"].squeeze(-1)
         >>> torch.allclose(data["next", "return_to_go"].squeeze(-1), true_rtg[last_delivered])
         True
         >>> # transforms after it process a held frame once, as they would a delivered one
         >>> from torchrl.envs import ObservationNorm
         >>> env = TransformedEnv(GymEnv("Pendulum-v1"), Compose(
-        ...     FrameDropTransform(0.5, seed=0), ObservationNorm(loc=1.0, scale=2.0, in_keys=["observation"])))
+        ...     FrameDropTransform(0.5, seed=0), ObservationNorm(loc=1.0, scale=2.0,
+        ...                                                      in_keys=["observation"])))
         >>> data = env.rollout(8)
         >>> dropped = data["next", "frame_dropped"].squeeze(-1)
-        >>> bool(dropped.any()), bool((data["next", "observation"][dropped] == data["observation"][dropped]).all())
+        >>> held = data["next", "observation"][dropped] == data["observation"][dropped]
+        >>> bool(dropped.any()), bool(held.all())
         (True, True)
         >>> # after a transform that derives a window from the observation it is refused
         >>> from torchrl.envs import UnsqueezeTransform
         >>> env = TransformedEnv(GymEnv("Pendulum-v1"),
-        ...                      UnsqueezeTransform(-2, in_keys=["observation"], out_keys=["observation_cat"]))
+        ...                      UnsqueezeTransform(-2, in_keys=["observation"],
+        ...                                         out_keys=["observation_cat"]))
         >>> try:
         ...     env.append_transform(FrameDropTransform(0.5, seed=0))
         ... except ValueError as err:
-        ...     print(err)
-        FrameDropTransform(in_keys=['observation']) is placed after UnsqueezeTransform(in_keys=['observation'] -> out_keys=['observation_cat']), which derives 'observation_cat' from 'observation': ... place FrameDropTransform before UnsqueezeTransform (in a TorchRL Decision Transformer pipeline: right after TargetReturn, before UnsqueezeTransform and CatFrames)
-        >>> # seed=None draws the seed from torch's default generator: torch.manual_seed fixes it
+        ...     print(textwrap.fill(str(err), 80))
+        FrameDropTransform(in_keys=['observation']) is placed after
+        UnsqueezeTransform(in_keys=['observation'] -> out_keys=['observation_cat']),
+        which derives 'observation_cat' from 'observation': those entries are built from
+        true frames, so a policy reading them never sees a drop; place
+        FrameDropTransform before UnsqueezeTransform (in a TorchRL Decision Transformer
+        pipeline: right after TargetReturn, before UnsqueezeTransform and CatFrames)
+        >>> # seed=None draws the seed from torch's default generator: torch.manual_seed
+        >>> # fixes it
         >>> _ = torch.manual_seed(0); a = FrameDropTransform(0.5)
         >>> _ = torch.manual_seed(0); b = FrameDropTransform(0.5)
         >>> a.seed == b.seed

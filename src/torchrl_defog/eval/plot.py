@@ -137,9 +137,10 @@ def plot_drop_grid(
 
     Examples:
         >>> import tempfile, os
-        >>> rows = [{"agent": a, "env": e, "drop_rate": d, "normalized_mean": 50 - 40 * d * (a == "DT"),
-        ...          "normalized_sem": 2.0} for a in ("DeFog", "DT") for e in ("hopper-medium", "walker2d-medium")
-        ...         for d in (0.0, 0.5, 0.9)]
+        >>> rows = [{"agent": a, "env": e, "drop_rate": d,
+        ...          "normalized_mean": 50 - 40 * d * (a == "DT"),
+        ...          "normalized_sem": 2.0} for a in ("DeFog", "DT")
+        ...         for e in ("hopper-medium", "walker2d-medium") for d in (0.0, 0.5, 0.9)]
         >>> out = plot_drop_grid(rows, os.path.join(tempfile.mkdtemp(), "grid.png"), ncols=2)
         >>> out.stat().st_size > 0
         True

@@ -67,7 +67,8 @@ class ReferenceScores:
 
     Examples:
         >>> ReferenceScores(0.0, 10.0, "dataset:mujoco/hopper/medium-v0").describe()
-        "normalised with the reference returns of dataset 'mujoco/hopper/medium-v0' (ref_min_score 0, ref_max_score 10)"
+        "normalised with the reference returns of dataset 'mujoco/hopper/medium-v0'
+        (ref_min_score 0, ref_max_score 10)"
         >>> ReferenceScores.builtin("hopper", None, None).source
         'none'
     """

@@ -60,7 +60,8 @@ def agents_of(run_cfg, label: str):
         >>> from torchrl_defog.configs import get_preset
         >>> agents_of(get_preset("tiny"), "DeFog")
         [('DeFog', 'final.pt'), ('DeFog (main)', 'main.pt')]
-        >>> agents_of(get_preset("tiny", method="dt"), "DT"), agents_of(get_preset("tiny", steps=0), "ft")
+        >>> dt, ft_only = get_preset("tiny", method="dt"), get_preset("tiny", steps=0)
+        >>> agents_of(dt, "DT"), agents_of(ft_only, "ft")
         ([('DT', 'final.pt')], [('ft', 'final.pt')])
     """
     from ..trainers.algorithms import get_method
@@ -227,7 +228,8 @@ def check_overrides(overrides: Sequence[str]) -> Optional[str]:
         >>> check_overrides(["method=dt,bc"])
         "defog-hydra: error: unknown method 'bc'; choose one of: defog, dt, td3bc, td3bc_masked"
         >>> check_overrides(["optim.lrr=1e-4"])
-        "defog-hydra: error: unknown key 'optim.lrr'; did you mean optim.lr? (optim has: grad_clip, lr, steps, warmup_steps, weight_decay)"
+        "defog-hydra: error: unknown key 'optim.lrr'; did you mean optim.lr? (optim has:
+        grad_clip, lr, steps, warmup_steps, weight_decay)"
         >>> check_overrides(["preset=tiny", "optim.lr=1e-4"]) is None
         True
     """

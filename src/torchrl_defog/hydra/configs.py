@@ -417,7 +417,8 @@ def trainer_config_class(method: str) -> Type[MethodTrainerConfig]:
 
     Examples:
         >>> cls = trainer_config_class("dt")
-        >>> cls.__name__, "lr" in cls.__dataclass_fields__, "drop_rate" in cls.__dataclass_fields__
+        >>> fields = cls.__dataclass_fields__
+        >>> cls.__name__, "lr" in fields, "drop_rate" in fields
         ('DtTrainerConfig', True, False)
     """
     from ..configs import RunConfig

@@ -26,7 +26,7 @@ section            keys (RunConfig field where it differs)
 
 Examples:
     >>> from torchrl_defog.hydra.schema import FIELD_PATHS
-    >>> FIELD_PATHS["lr"], FIELD_PATHS["finetune_drop_rate"], FIELD_PATHS["env"], FIELD_PATHS["seed"]
+    >>> tuple(FIELD_PATHS[f] for f in ("lr", "finetune_drop_rate", "env", "seed"))
     ('optim.lr', 'finetune.drop_rate', 'env.name', 'seed')
 """
 from __future__ import annotations
@@ -203,8 +203,10 @@ def preset_node(name: str) -> dict:
 
     Examples:
         >>> node = preset_node("tiny")
-        >>> node["preset"], node["optim"]["steps"], node["network"]["hidden"], node["eval"]["drop_rates"]
-        ('tiny', 20, 16, [0.0, 0.8])
+        >>> node["preset"], node["optim"]["steps"], node["network"]["hidden"]
+        ('tiny', 20, 16)
+        >>> node["eval"]["drop_rates"]
+        [0.0, 0.8]
         >>> "td3bc" in node   # the defaults' values
         False
     """
@@ -299,7 +301,9 @@ def run_config(cfg: DictConfig, *, unread: str = "error"):
         >>> run_config(cfg)
         Traceback (most recent call last):
         ...
-        torchrl_defog.hydra.schema.ConfigError: method 'td3bc' does not read optim.lr (set to 0.01, preset/default 0.0001): leave it at 0.0001 or choose a method that reads it: defog, dt
+        torchrl_defog.hydra.schema.ConfigError: method 'td3bc' does not read optim.lr (set to
+        0.01, preset/default 0.0001): leave it at 0.0001 or choose a method that reads it:
+        defog, dt
     """
     from ..configs import PRESETS, RunConfig
     from ..trainers.algorithms import for_method, get_method
@@ -342,7 +346,8 @@ def run_dir_suffix(overrides) -> str:
     ``defog eval NAME=CKPT`` reads it) or ``/`` in the names.
 
     Examples:
-        >>> run_dir_suffix(["method=dt", "seed=1", "optim.lr=1e-4", "replay_buffer.dataset_root=/d", "drop_sweep.enabled=true"])
+        >>> run_dir_suffix(["method=dt", "seed=1", "optim.lr=1e-4",
+        ...                 "replay_buffer.dataset_root=/d", "drop_sweep.enabled=true"])
         '/optim.lr-1e-4'
         >>> run_dir_suffix(["preset=tiny"])
         ''

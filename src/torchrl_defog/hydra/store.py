@@ -6,7 +6,8 @@ Examples:
     >>> cs = register()
     >>> cs is ConfigStore.instance(), register() is cs    # idempotent
     (True, True)
-    >>> sorted(n[:-5] for n in cs.list("trainer") if n[:-5] in ("defog", "dt", "td3bc", "td3bc_masked"))
+    >>> sorted(n[:-5] for n in cs.list("trainer") if n[:-5] in ("defog", "dt", "td3bc",
+    ...                                                         "td3bc_masked"))
     ['defog', 'dt', 'td3bc', 'td3bc_masked']
     >>> "frame_drop.yaml" in cs.list("transform"), "tiny.yaml" in cs.list("preset")
     (True, True)

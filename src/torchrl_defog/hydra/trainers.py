@@ -30,7 +30,8 @@ def run_status(cfg, out_dir) -> str:
         >>> run_status(get_preset("tiny", seed=1), d)  # doctest: +ELLIPSIS
         Traceback (most recent call last):
         ...
-        torchrl_defog.hydra.trainers.RunDirError: '...' holds another run: seed (0 there, 1 here); choose another run directory
+        torchrl_defog.hydra.trainers.RunDirError: '...' holds another run: seed (0 there, 1
+        here); choose another run directory
     """
     out_dir = Path(out_dir)
     config = out_dir / "config.json"
@@ -69,14 +70,16 @@ class MethodTrainer:
     Examples:
         >>> import tempfile
         >>> t = MethodTrainer(method="dt", out_dir=tempfile.mkdtemp(), preset="tiny", lr=1e-4)
-        >>> t.cfg.method, t.cfg.lr, t.cfg.drop_rate   # drop_rate: dt does not read it, tiny's value
+        >>> # drop_rate: dt does not read it, tiny's value
+        >>> t.cfg.method, t.cfg.lr, t.cfg.drop_rate
         ('dt', 0.0001, 0.5)
         >>> t.status()
         'new'
         >>> MethodTrainer(method="dt", out_dir=".", preset="tiny", drop_rate=0.3)
         Traceback (most recent call last):
         ...
-        ValueError: method 'dt' does not read drop_rate (set to 0.3, preset/default 0.5): leave it at 0.5 or choose a method that reads it
+        ValueError: method 'dt' does not read drop_rate (set to 0.3, preset/default 0.5): leave
+        it at 0.5 or choose a method that reads it
     """
 
     def __init__(self, *, method: str, out_dir, resume: Any = "auto", progress: bool = False, **fields):

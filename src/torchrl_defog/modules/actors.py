@@ -203,7 +203,8 @@ class DeFogActor(_DeFogActorBase):
         >>> span = torch.randint(1, 5, (8, 10, 1))
         >>> span0 = span.clone()
         >>> span0[:, :3] = 0
-        >>> torch.equal(actor(obs, act, rtg, drop_span=span), actor(obs, act, rtg, drop_span=span0))
+        >>> torch.equal(actor(obs, act, rtg, drop_span=span), actor(obs, act, rtg,
+        ...                                                         drop_span=span0))
         True
     """
 
@@ -339,7 +340,8 @@ def make_defog_policy(
         >>> cfg = DeFogActor.default_config()
         >>> cfg.n_embd, cfg.n_layer, cfg.n_head, cfg.n_inner = 32, 1, 1, 64
         >>> policy = make_defog_policy(DeFogActor(4, 2, cfg))
-        >>> td = TensorDict({"observation": torch.randn(8, 10, 4), "action": torch.zeros(8, 10, 2),
+        >>> td = TensorDict({"observation": torch.randn(8, 10, 4),
+        ...     "action": torch.zeros(8, 10, 2),
         ...     "return_to_go": torch.randn(8, 10, 1),
         ...     "drop_span": torch.zeros(8, 10, 1, dtype=torch.long)}, [8, 10])
         >>> policy(td)["action"].shape
@@ -347,7 +349,8 @@ def make_defog_policy(
 
         A policy that ``torch.compile`` accepts (see above):
 
-        >>> compilable = make_defog_policy(DeFogActor(4, 2, cfg), distribution_kwargs=dict(safe_tanh=False))
+        >>> compilable = make_defog_policy(DeFogActor(4, 2, cfg),
+        ...                                distribution_kwargs=dict(safe_tanh=False))
         >>> compilable.module[1].distribution_kwargs
         {'low': -1.0, 'high': 1.0, 'safe': False}
         >>> out = compilable(td.clone())
@@ -404,7 +407,8 @@ class RequireDropSpan:
         >>> cfg = DeFogActor.default_config()
         >>> cfg.n_embd, cfg.n_layer, cfg.n_head, cfg.n_inner = 16, 1, 1, 32
         >>> policy = make_defog_policy(DeFogActor(4, 2, cfg), drop_span_key="drop_span_cat")
-        >>> td = TensorDict({"observation": torch.zeros(1, 3, 4), "action": torch.zeros(1, 3, 2),
+        >>> td = TensorDict({"observation": torch.zeros(1, 3, 4),
+        ...     "action": torch.zeros(1, 3, 2),
         ...                  "return_to_go": torch.zeros(1, 3, 1)}, [1, 3])
         >>> try:
         ...     policy(td)

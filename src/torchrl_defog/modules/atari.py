@@ -171,7 +171,8 @@ def make_discrete_defog_policy(
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
-        >>> from torchrl_defog.modules.atari import DiscreteDeFogActor, make_discrete_defog_policy
+        >>> from torchrl_defog.modules.atari import (DiscreteDeFogActor,
+        ...                                          make_discrete_defog_policy)
         >>> cfg = dict(n_embd=32, n_layer=1, n_head=1, n_inner=64, n_positions=64)
         >>> policy = make_discrete_defog_policy(DiscreteDeFogActor((4, 84, 84), 6, cfg))
         >>> td = TensorDict({"observation": torch.zeros(2, 5, 4, 84, 84, dtype=torch.uint8),

@@ -143,10 +143,12 @@ class DeFogInferenceWrapper(TensorDictModuleBase):
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
-        >>> from torchrl_defog.modules import DeFogActor, DeFogInferenceWrapper, make_defog_policy
+        >>> from torchrl_defog.modules import (DeFogActor, DeFogInferenceWrapper,
+        ...                                    make_defog_policy)
         >>> cfg = DeFogActor.default_config()
         >>> cfg.n_embd, cfg.n_layer, cfg.n_head, cfg.n_inner = 32, 1, 1, 64
-        >>> policy = DeFogInferenceWrapper(make_defog_policy(DeFogActor(4, 2, cfg)), inference_context=5)
+        >>> policy = DeFogInferenceWrapper(make_defog_policy(DeFogActor(4, 2, cfg)),
+        ...                                inference_context=5)
         >>> for t in range(7):
         ...     td = TensorDict({"observation": torch.randn(3, 4),
         ...         "return_to_go": torch.full((3, 1), 100.0),
@@ -162,11 +164,14 @@ class DeFogInferenceWrapper(TensorDictModuleBase):
         :meth:`set_tensor_keys` naming them):
 
         >>> net = DeFogActor(4, 2, cfg, normalize=False)  # the TorchRL pipeline normalises
-        >>> policy = make_defog_policy(net, observation_key="observation_cat", action_key="action_cat",
+        >>> policy = make_defog_policy(net, observation_key="observation_cat",
+        ...                            action_key="action_cat",
         ...     return_to_go_key="return_to_go_cat", drop_span_key="drop_span_cat")
         >>> wrapper = DeFogInferenceWrapper(policy, inference_context=3)
-        >>> td = TensorDict({"observation_cat": torch.randn(2, 6, 4), "action_cat": torch.randn(2, 6, 2),
-        ...     "return_to_go_cat": torch.rand(2, 6, 1), "drop_span_cat": torch.ones(2, 6, 1, dtype=torch.long)}, [2])
+        >>> td = TensorDict({"observation_cat": torch.randn(2, 6, 4),
+        ...                  "action_cat": torch.randn(2, 6, 2),
+        ...     "return_to_go_cat": torch.rand(2, 6, 1),
+        ...     "drop_span_cat": torch.ones(2, 6, 1, dtype=torch.long)}, [2])
         >>> wrapper(td)["action"].shape
         torch.Size([2, 2])
         >>> wrapper.context()["drop_span"].squeeze(-1)  # slots older than the last 3 masked
@@ -236,10 +241,12 @@ class DeFogInferenceWrapper(TensorDictModuleBase):
 
         Examples:
             >>> import torch
-            >>> from torchrl_defog.modules import DeFogActor, DeFogInferenceWrapper, make_defog_policy
+            >>> from torchrl_defog.modules import (DeFogActor, DeFogInferenceWrapper,
+            ...                                    make_defog_policy)
             >>> cfg = DeFogActor.default_config()
             >>> cfg.n_embd, cfg.n_layer, cfg.n_head, cfg.n_inner = 32, 1, 1, 64
-            >>> wrapper = DeFogInferenceWrapper(make_defog_policy(DeFogActor(4, 2, cfg)), inference_context=5)
+            >>> wrapper = DeFogInferenceWrapper(make_defog_policy(DeFogActor(4, 2, cfg)),
+            ...                                 inference_context=5)
             >>> wrapper.set_tensor_keys(observation="observation_cat", action="action_cat",
             ...     return_to_go="return_to_go_cat", drop_span="drop_span_cat")
             >>> wrapper.in_keys

@@ -87,20 +87,27 @@ def check_env_normalisation(env, policy: nn.Module, *, warn: bool = True) -> lis
 
     Examples:
         >>> import warnings
-        >>> from torchrl.envs import Compose, GymEnv, RewardScaling, TargetReturn, TransformedEnv
-        >>> from torchrl_defog.modules import DeFogActor, check_env_normalisation, make_defog_policy
+        >>> from torchrl.envs import (Compose, GymEnv, RewardScaling, TargetReturn,
+        ...                           TransformedEnv)
+        >>> from torchrl_defog.modules import (DeFogActor, check_env_normalisation,
+        ...                                    make_defog_policy)
         >>> cfg = DeFogActor.default_config()
         >>> cfg.n_embd, cfg.n_layer, cfg.n_head, cfg.n_inner = 32, 1, 1, 64
-        >>> env = TransformedEnv(GymEnv("Pendulum-v1"), Compose(  # TorchRL's dt pipeline scales rewards
-        ...     RewardScaling(loc=0.0, scale=0.001), TargetReturn(3.6, out_keys=["return_to_go"])))
+        >>> # TorchRL's dt pipeline scales rewards
+        >>> env = TransformedEnv(GymEnv("Pendulum-v1"), Compose(
+        ...     RewardScaling(loc=0.0, scale=0.001), TargetReturn(3.6,
+        ...                                                       out_keys=["return_to_go"])))
         >>> with warnings.catch_warnings(record=True) as caught:
         ...     warnings.simplefilter("always")
         ...     found = check_env_normalisation(env, make_defog_policy(DeFogActor(3, 1, cfg)))
         >>> print(found[0])
-        the return-to-go is scaled twice: the env's RewardScaling(scale=0.001) and the model's rtg_scale=1000; build the actor with normalize=False (TorchRL pipeline) or drop the RewardScaling.
+        the return-to-go is scaled twice: the env's RewardScaling(scale=0.001) and the model's
+        rtg_scale=1000; build the actor with normalize=False (TorchRL pipeline) or drop the
+        RewardScaling.
         >>> [str(w.message) for w in caught] == found
         True
-        >>> check_env_normalisation(env, make_defog_policy(DeFogActor(3, 1, cfg, normalize=False)))
+        >>> check_env_normalisation(env, make_defog_policy(DeFogActor(3, 1, cfg,
+        ...                                                           normalize=False)))
         []
     """
     from torchrl.envs import ObservationNorm, RewardScaling

@@ -100,7 +100,8 @@ class DropSpanDecisionTransformer(DecisionTransformer):
     Examples:
         >>> import torch
         >>> from torchrl_defog.modules import DropSpanDecisionTransformer
-        >>> config = DropSpanDecisionTransformer.DTConfig(n_embd=32, n_layer=1, n_head=1, n_inner=64)
+        >>> config = DropSpanDecisionTransformer.DTConfig(n_embd=32, n_layer=1, n_head=1,
+        ...                                               n_inner=64)
         >>> model = DropSpanDecisionTransformer(4, 2, config, max_drop_span=50)
         >>> obs, act, rtg = torch.randn(3, 10, 4), torch.randn(3, 10, 2), torch.randn(3, 10, 1)
         >>> span = torch.randint(0, 5, (3, 10, 1))

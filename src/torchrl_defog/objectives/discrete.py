@@ -36,7 +36,8 @@ class DiscreteDTLoss(LossModule):
         >>> from tensordict import TensorDict
         >>> from tensordict.nn import TensorDictModule
         >>> from torchrl_defog.objectives import DiscreteDTLoss
-        >>> actor = TensorDictModule(torch.nn.Linear(4, 6), in_keys=["observation"], out_keys=["logits"])
+        >>> actor = TensorDictModule(torch.nn.Linear(4, 6), in_keys=["observation"],
+        ...                          out_keys=["logits"])
         >>> td = TensorDict({"observation": torch.randn(8, 10, 4),
         ...     "action": torch.randint(0, 6, (8, 10, 1))}, [8, 10])
         >>> DiscreteDTLoss(actor)(td)["loss"].shape

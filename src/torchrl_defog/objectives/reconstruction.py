@@ -48,10 +48,12 @@ class ReconstructionLoss(LossModule):
         >>> cfg = DeFogActor.default_config()
         >>> cfg.n_embd, cfg.n_layer, cfg.n_head, cfg.n_inner = 32, 1, 1, 64
         >>> policy = make_defog_policy(DeFogActor(4, 2, cfg, aux_heads=True))
-        >>> td = TensorDict({"observation": torch.randn(8, 10, 4), "action": torch.rand(8, 10, 2),
+        >>> td = TensorDict({"observation": torch.randn(8, 10, 4),
+        ...     "action": torch.rand(8, 10, 2),
         ...     "return_to_go": torch.randn(8, 10, 1),
         ...     "drop_span": torch.zeros(8, 10, 1, dtype=torch.long),
-        ...     "next": {"observation": torch.randn(8, 10, 4), "return_to_go": torch.randn(8, 10, 1)},
+        ...     "next": {"observation": torch.randn(8, 10, 4),
+        ...              "return_to_go": torch.randn(8, 10, 1)},
         ...     }, [8, 10])
         >>> out = ReconstructionLoss(policy)(td)
         >>> sorted(out.keys())

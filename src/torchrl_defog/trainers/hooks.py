@@ -18,7 +18,8 @@ Examples:
     >>> import torch
     >>> from torchrl.trainers import TrainerHookBase
     >>> from torchrl_defog.trainers import DropMaskRefreshHook, FreezeTrunkHook
-    >>> issubclass(FreezeTrunkHook, TrainerHookBase) and issubclass(DropMaskRefreshHook, TrainerHookBase)
+    >>> issubclass(FreezeTrunkHook, TrainerHookBase) and issubclass(DropMaskRefreshHook,
+    ...                                                             TrainerHookBase)
     True
 """
 from __future__ import annotations

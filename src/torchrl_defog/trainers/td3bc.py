@@ -106,7 +106,8 @@ def make_td3bc_actor(
         >>> import torch
         >>> from tensordict import TensorDict
         >>> from torchrl_defog.trainers.td3bc import make_td3bc_actor
-        >>> actor = make_td3bc_actor(torch.zeros(11), torch.ones(11), -torch.ones(3), torch.ones(3), hidden=32)
+        >>> actor = make_td3bc_actor(torch.zeros(11), torch.ones(11), -torch.ones(3),
+        ...                          torch.ones(3), hidden=32)
         >>> td = actor(TensorDict({"observation": torch.randn(4, 11)}, [4]))
         >>> td["action"].shape, bool((td["action"].abs() <= 1).all())
         (torch.Size([4, 3]), True)
@@ -183,12 +184,15 @@ class TD3BCCriticLoss(nn.Module):
         >>> from tensordict import TensorDict
         >>> from torchrl_defog.trainers.td3bc import (
         ...     TD3BCCriticLoss, make_td3bc_actor, make_td3bc_critic, make_td3bc_loss)
-        >>> actor = make_td3bc_actor(torch.zeros(3), torch.ones(3), -torch.ones(2), torch.ones(2), hidden=8)
-        >>> loss = TD3BCCriticLoss(make_td3bc_loss(actor, make_td3bc_critic(torch.zeros(3), torch.ones(3), 2, hidden=8)))
+        >>> actor = make_td3bc_actor(torch.zeros(3), torch.ones(3), -torch.ones(2),
+        ...                          torch.ones(2), hidden=8)
+        >>> critic = make_td3bc_critic(torch.zeros(3), torch.ones(3), 2, hidden=8)
+        >>> loss = TD3BCCriticLoss(make_td3bc_loss(actor, critic))
         >>> n = 5
         >>> batch = TensorDict({
         ...     "observation": torch.randn(n, 3), "action": torch.rand(n, 2) * 2 - 1,
-        ...     ("next", "observation"): torch.randn(n, 3), ("next", "reward"): torch.randn(n, 1),
+        ...     ("next", "observation"): torch.randn(n, 3),
+        ...     ("next", "reward"): torch.randn(n, 1),
         ...     ("next", "done"): torch.zeros(n, 1, dtype=torch.bool),
         ...     ("next", "terminated"): torch.zeros(n, 1, dtype=torch.bool),
         ... }, [n])

@@ -254,7 +254,8 @@ class OfflineTrainer:
         ...     def sample(self):
         ...         return TensorDict({"x": torch.ones(4)}, [4])
         >>> loss = Loss()
-        >>> trainer = OfflineTrainer(loss, Buffer(), make_optimizer(loss, lr=0.1, weight_decay=0.0),
+        >>> trainer = OfflineTrainer(loss, Buffer(), make_optimizer(loss, lr=0.1,
+        ...                                                         weight_decay=0.0),
         ...                          total_steps=20, progress=False)
         >>> seen = []
         >>> trainer.register_op("post_step", lambda tr, logs: seen.append(tr.step))

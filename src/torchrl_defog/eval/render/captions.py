@@ -21,7 +21,8 @@ def caption_lines(record: RolloutRecord, t: int) -> List[str]:
         >>> rec = RolloutRecord("hopper", "Hopper-v5", "BernoulliDrop(p=0.9)", 0.9,
         ...     true_qpos=np.array([[0.0] * 6, [0.5] + [0.0] * 5]), true_qvel=np.zeros((2, 6)),
         ...     observation=np.zeros((2, 11)), held_x=np.array([0.0, 0.0]),
-        ...     dropped=np.array([False, True]), drop_span=np.array([0, 1]), reward=np.array([0.0, 1.5]))
+        ...     dropped=np.array([False, True]), drop_span=np.array([0, 1]),
+        ...     reward=np.array([0.0, 1.5]))
         >>> caption_lines(rec, 1)
         ['step 1/1  drop rate 0.9', 'DROPPED  span k=1', 'return 1.5  x +0.50 m since seen']
     """

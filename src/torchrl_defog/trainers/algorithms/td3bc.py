@@ -21,7 +21,8 @@ class TD3BCMethod(Method):
         >>> get_method("td3bc").check_fields(get_preset("tiny", method="td3bc", batch_size=64))
         Traceback (most recent call last):
         ...
-        ValueError: method 'td3bc' does not read batch_size (set to 64, preset/default 8): leave it at 8 or choose a method that reads it
+        ValueError: method 'td3bc' does not read batch_size (set to 64, preset/default 8): leave
+        it at 8 or choose a method that reads it
     """
 
     name = "td3bc"
