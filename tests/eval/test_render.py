@@ -250,3 +250,21 @@ def test_mp4_when_an_encoder_is_installed(tmp_path):
     reader = iio.get_reader(str(out))
     assert reader.get_meta_data()["size"] == (40, 30)  # cropped to even sizes for yuv420p
     assert sum(1 for _ in reader) == 6
+
+
+def test_strip_in_rows_keeps_every_frame_in_place(tmp_path):
+    """``columns``: 5 frames in rows of 2 fill 3 rows left to right; each frame lands whole at
+    its cell and the unused cell stays white."""
+    from PIL import Image
+
+    frames = [np.full((6, 4, 3), 10 * (i + 1), dtype=np.uint8) for i in range(5)]
+    path = save_strip(frames, tmp_path / "rows.png", gap=1, columns=2)
+    with Image.open(path) as im:
+        img = np.asarray(im.convert("RGB"))
+    assert img.shape == (3 * 6 + 2, 2 * 4 + 1, 3)
+    for i, f in enumerate(frames):
+        r, c = divmod(i, 2)
+        np.testing.assert_array_equal(img[r * 7:r * 7 + 6, c * 5:c * 5 + 4], f)
+    assert (img[14:20, 5:9] == 255).all()  # the sixth cell: nothing drawn
+    with pytest.raises(ValueError, match="columns"):
+        save_strip(frames, tmp_path / "bad.png", columns=0)

@@ -40,6 +40,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--strip-window", type=_window, default=None, metavar="START:STOP",
                    help="take the strip's frames from frames START..STOP-1 (e.g. consecutive frames)")
     p.add_argument("--strip-size", type=_size, default=None, metavar="WxH", help="strip frame size (default: --size)")
+    p.add_argument("--strip-columns", type=int, default=None, metavar="C",
+                   help="lay the strip's frames out in rows of C (default: one row), e.g. 4 for 8 frames")
     p.add_argument("--no-captions", action="store_true")
     p.add_argument("--num-threads", type=int, default=None, help="torch threads for the policy")
 
@@ -65,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
             process=process, steps=args.steps, seed=args.seed, episode=args.episode,
             target_return=args.target_return, width=width, height=height, fps=args.fps,
             strip=args.strip, strip_out=args.strip_out, strip_window=args.strip_window,
-            strip_size=args.strip_size, captions=not args.no_captions,
+            strip_size=args.strip_size, strip_columns=args.strip_columns, captions=not args.no_captions,
         )
     except RenderUnavailableError as err:
         print(f"defog render: rendering unavailable: {err}", file=sys.stderr)

@@ -43,6 +43,7 @@ def render_checkpoint(
     strip_out: Optional[Union[str, Path]] = None,
     strip_window: Optional[Tuple[int, int]] = None,
     strip_size: Optional[Tuple[int, int]] = None,
+    strip_columns: Optional[int] = None,
     captions: bool = True,
 ) -> RenderResult:
     """Load ``checkpoint``, record one episode under frame dropping, write the video / strip.
@@ -53,7 +54,8 @@ def render_checkpoint(
         env: must match the checkpoint's env when given (default: the checkpoint's).
         strip: write a PNG strip of this many evenly spaced frames (``strip_window=(a, b)``:
             evenly spaced within frames ``a..b-1``) to ``strip_out`` (default: ``out`` with
-            ``_strip.png``), at ``strip_size=(width, height)`` per frame (default: the video's).
+            ``_strip.png``), at ``strip_size=(width, height)`` per frame (default: the video's),
+            in rows of ``strip_columns`` frames (default: one row).
         fps: video frame rate (default: real time, at most 30).
     """
     from ...families import family_for
@@ -94,6 +96,8 @@ def render_checkpoint(
             f"{agent.name} {ck_env}, drop rate {record.drop_rate:g}: solid = true state, "
             "orange ghost = observed (last delivered) state"
         )
-        result.strip = save_strip(imgs, strip_out, title=title if sw * len(imgs) >= 400 else None)
+        row = min(strip_columns or len(imgs), len(imgs))
+        result.strip = save_strip(imgs, strip_out, title=title if sw * row >= 400 else None,
+                                  columns=strip_columns)
         result.timing["strip_s"] = time.perf_counter() - t0
     return result

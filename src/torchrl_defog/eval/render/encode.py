@@ -90,25 +90,34 @@ def strip_indices(n_frames: int, n: int, window: Optional[Tuple[int, int]] = Non
     return sorted({int(round(x)) for x in np.linspace(start, stop - 1, n)})
 
 
-def save_strip(frames: Sequence[np.ndarray], path: Union[str, Path], *, gap: int = 2, title: Optional[str] = None) -> Path:
+def save_strip(frames: Sequence[np.ndarray], path: Union[str, Path], *, gap: int = 2, title: Optional[str] = None,
+               columns: Optional[int] = None) -> Path:
     """Write ``frames`` side by side (``gap`` white pixels between them) as one PNG.
 
-    The image is ``len(frames) * w + (len(frames) - 1) * gap`` wide and ``h`` high, plus a title
-    line on top when ``title`` is given."""
+    With ``columns``, the frames fill rows of that many, left to right and top to bottom, so a
+    long strip stays legible on a page (8 frames as 2 rows of 4 are shown at twice the size of one
+    row of 8). The image is ``c * w + (c - 1) * gap`` wide (``c``: the frames in a row) and
+    ``r * h + (r - 1) * gap`` high for ``r`` rows, plus a title line on top when ``title`` is
+    given."""
     Image, ImageDraw, _ = _require_pillow()
     if not frames:
         raise ValueError("save_strip: no frames")
+    if columns is not None and int(columns) < 1:
+        raise ValueError(f"save_strip: columns must be >= 1, got {columns!r}")
     h, w = frames[0].shape[:2]
     n = len(frames)
+    cols = n if columns is None else min(int(columns), n)
+    rows = -(-n // cols)
     title_h = 0
     font = None
     if title:
         size = max(8, min(14, h // 12))
         font = _font(size)
         title_h = size + 6
-    canvas = Image.new("RGB", (n * w + (n - 1) * gap, h + title_h), (255, 255, 255))
+    canvas = Image.new("RGB", (cols * w + (cols - 1) * gap, rows * h + (rows - 1) * gap + title_h),
+                       (255, 255, 255))
     for i, f in enumerate(frames):
-        canvas.paste(Image.fromarray(f), (i * (w + gap), title_h))
+        canvas.paste(Image.fromarray(f), ((i % cols) * (w + gap), title_h + (i // cols) * (h + gap)))
     if title:
         ImageDraw.Draw(canvas).text((3, 2), title, fill=(20, 20, 20), font=font)
     path = Path(path)
