@@ -28,7 +28,7 @@ HERE = Path(__file__).resolve().parent
 #: site was built. Every page is also checked for code blocks that scroll sideways.
 PAGES = {
     "index.html": dict(figures=1, code=1, api_links=3),
-    "install.html": dict(code=3),
+    "install.html": dict(code=2),
     "tutorials/getting_started.html": dict(figures=1, code=8, api_links=5, plot=True),
     "api/generated/torchrl_defog.envs.FrameDropTransform.html": dict(code=1),
     "api/generated/torchrl_defog.drop.RandomRateDrop.html": dict(code=1),

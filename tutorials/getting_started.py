@@ -5,24 +5,31 @@ Getting started: DeFog on TorchRL, from a lossy env to a drop curve
 DeFog trains a Decision Transformer that keeps acting when observations are lost. This
 tutorial builds every piece with TorchRL's own components and the package's:
 
-1. a TorchRL env whose frames are dropped (:class:`~torchrl_defog.envs.FrameDropTransform`);
-2. an offline dataset the package generates (:func:`~torchrl_defog.datasets.generate_dataset`);
-3. a replay buffer that drops frames at train time (:func:`~torchrl_defog.data.make_defog_buffer`);
-4. the drop-span Decision Transformer (:class:`~torchrl_defog.modules.DeFogActor`) trained with
-   TorchRL's ``DTLoss`` on TorchRL's ``Trainer``, with the package's stage hooks;
-5. return versus test drop rate (:func:`~torchrl_defog.eval.evaluate_drop_rates`) and its plot.
+1. a TorchRL env whose frames are dropped
+   (:class:`~torchrl_defog.envs.FrameDropTransform`);
+2. an offline dataset the package generates
+   (:func:`~torchrl_defog.datasets.generate_dataset`);
+3. a replay buffer that drops frames at train time
+   (:func:`~torchrl_defog.data.make_defog_buffer`);
+4. the drop-span Decision Transformer (:class:`~torchrl_defog.modules.DeFogActor`)
+   trained with TorchRL's ``DTLoss`` on TorchRL's ``Trainer``, with the package's hooks;
+5. return versus test drop rate (:func:`~torchrl_defog.eval.evaluate_drop_rates`) and
+   its plot.
 
-Everything is tiny so that the page builds in well under two CPU minutes: the numbers show how
-the pieces fit, not how well DeFog does (the :doc:`results page <../results>` has that).
+Everything is tiny so that the page builds in well under two CPU minutes: the numbers
+show how the pieces fit, not how well DeFog does (the :doc:`results page <../results>`
+has that).
 """
 
 # %%
 # A TorchRL env that loses frames
 # -------------------------------
 #
-# :class:`~torchrl_defog.envs.FrameDropTransform` goes right after ``TargetReturn``. On a
-# dropped step the agent sees the last delivered observation and return-to-go again, and
-# ``drop_span`` counts the steps since that frame (0 on a delivered one). Rewards stay true.
+# :class:`~torchrl_defog.envs.FrameDropTransform` goes right after ``TargetReturn``. On
+# a dropped step the agent sees the last delivered observation and return-to-go again,
+# and ``drop_span`` counts the steps since that frame (0 on a delivered one). Rewards
+# stay true.
+import textwrap
 import warnings
 
 import torch
@@ -32,6 +39,7 @@ from torchrl.envs import TransformedEnv
 from torchrl_defog.envs import FrameDropTransform
 
 torch.manual_seed(0)
+torch.set_num_threads(1)  # models this small gain nothing from intra-op threads
 env = TransformedEnv(
     GymEnv("Hopper-v5"),
     Compose(
@@ -42,9 +50,10 @@ env = TransformedEnv(
     ),
 )
 env.set_seed(0)
-rollout = env.rollout(12)
-print("drop_span:", rollout["drop_span"].squeeze(-1).tolist())
-print("first observation entry:", rollout["observation"][:, 0].tolist())
+rollout = env.rollout(10)
+print("drop_span:     ", rollout["drop_span"].squeeze(-1).tolist())
+# the first entry of the observation the agent sees: held while frames are lost
+print("observation[0]:", [round(x, 3) for x in rollout["observation"][:, 0].tolist()])
 
 # %%
 # The env's specs are TorchRL's: ``drop_span`` is part of the observation spec, and
@@ -57,9 +66,9 @@ check_env_specs(env)
 # An offline dataset
 # ------------------
 #
-# The package regenerates D4RL-like Hopper, HalfCheetah and Walker2d datasets from bundled
-# behaviour policies and writes them as Minari datasets (``defog collect`` on the command line).
-# A few thousand steps of Hopper ``medium`` are enough here.
+# The package regenerates D4RL-like Hopper, HalfCheetah and Walker2d datasets from
+# bundled behaviour policies and writes them as Minari datasets (``defog collect`` on
+# the command line). A few thousand steps of Hopper ``medium`` are enough here.
 import tempfile
 
 from torchrl_defog.data import DatasetStats, load_dataset
@@ -68,7 +77,8 @@ from torchrl_defog.datasets import generate_dataset
 path = generate_dataset("hopper", "medium", steps=4000, out=tempfile.mkdtemp())
 data = load_dataset(path)
 stats = DatasetStats.from_dataset(data)
-print(data.batch_size, "steps,", stats.obs_dim, "observation dims,", stats.act_dim, "actions")
+print(f"{data.shape[0]} steps, {stats.obs_dim} observation dims, "
+      f"{stats.act_dim} action dims")
 
 # %%
 # Train-time frame dropping
@@ -84,17 +94,19 @@ CONTEXT = 10
 rb = make_defog_buffer(data, context_len=CONTEXT, batch_size=32, drop_rate=0.5,
                        update_interval=50, seed=0)
 batch = rb.sample()
-print(batch.batch_size, sorted(k for k in batch.keys() if isinstance(k, str)))
+print(batch.batch_size)
+keys = sorted(k for k in batch.keys() if isinstance(k, str))
+print(textwrap.fill(", ".join(keys), 80))
 print("drop spans of one window:", batch["drop_span"][0].squeeze(-1).tolist())
 
 # %%
 # The drop-span Decision Transformer and TorchRL's loss
 # -----------------------------------------------------
 #
-# :class:`~torchrl_defog.modules.DeFogActor` is TorchRL's Decision Transformer with a drop-span
-# embedding added to the state and return-to-go tokens.
-# :func:`~torchrl_defog.modules.make_defog_policy` wraps it in the ``ProbabilisticActor`` that
-# TorchRL's ``DTLoss`` takes.
+# :class:`~torchrl_defog.modules.DeFogActor` is TorchRL's Decision Transformer with a
+# drop-span embedding added to the state and return-to-go tokens.
+# :func:`~torchrl_defog.modules.make_defog_policy` wraps it in the
+# ``ProbabilisticActor`` that TorchRL's ``DTLoss`` takes.
 from torchrl.objectives import DTLoss
 
 from torchrl_defog.modules import DeFogActor, make_defog_policy
@@ -112,17 +124,18 @@ with torch.no_grad():
 # Both stages on TorchRL's ``Trainer``
 # ------------------------------------
 #
-# DeFog trains in two stages (the paper's Algorithm 1): a main stage on frames dropped at one
-# rate, then a freeze-trunk stage where only the drop-span embedding and the action head train,
-# at a higher rate, with the mask re-drawn more often. The package's hooks are TorchRL
-# ``TrainerHookBase`` hooks: :class:`~torchrl_defog.trainers.FreezeTrunkHook` switches stages
-# at ``at_step``, :class:`~torchrl_defog.trainers.DropMaskRefreshHook` re-draws the mask and
-# :class:`~torchrl_defog.trainers.LogHook` hands the average losses to a logger (any object
-# with TorchRL's ``log_scalar``; here a list).
+# DeFog trains in two stages (the paper's Algorithm 1): a main stage on frames dropped
+# at one rate, then a freeze-trunk stage where only the drop-span embedding and the
+# action head train, at a higher rate, with the mask re-drawn more often. The package's
+# hooks are TorchRL ``TrainerHookBase`` hooks:
+# :class:`~torchrl_defog.trainers.FreezeTrunkHook` switches stages at ``at_step``,
+# :class:`~torchrl_defog.trainers.DropMaskRefreshHook` re-draws the mask and
+# :class:`~torchrl_defog.trainers.LogHook` hands the average losses to a logger (any
+# object with TorchRL's ``log_scalar``; here a list).
 #
-# Offline, TorchRL's ``Trainer`` has nothing to collect: its collector is a stand-in that yields
-# one (empty) batch per optimisation step, and the ``process_optim_batch`` op swaps in a
-# frame-dropped batch from the buffer.
+# Offline, TorchRL's ``Trainer`` has nothing to collect: its collector is a stand-in
+# that yields one (empty) batch per optimisation step, and the ``process_optim_batch``
+# op swaps in a frame-dropped batch from the buffer.
 from tensordict import TensorDict
 from torchrl.trainers import Trainer
 
@@ -160,7 +173,8 @@ class ListLogger:
 
 MAIN_STEPS, FINETUNE_STEPS = 400, 100
 with warnings.catch_warnings():
-    warnings.simplefilter("ignore", FutureWarning)  # TorchRL's notice about OptimizerHook
+    # TorchRL's notice about OptimizerHook
+    warnings.simplefilter("ignore", FutureWarning)
     trainer = Trainer(
         collector=OneBatchPerStep(),
         total_frames=MAIN_STEPS + FINETUNE_STEPS,
@@ -173,8 +187,10 @@ with warnings.catch_warnings():
         progress_bar=False,
     )
 trainer.register_op("process_optim_batch", lambda _: rb.sample())
-FreezeTrunkHook(policy, rb.sampler, at_step=MAIN_STEPS, drop_rate=0.8, update_interval=10,
-                make_optimizer=lambda params: torch.optim.AdamW(params, lr=1e-3)).register(trainer)
+FreezeTrunkHook(policy, rb.sampler, at_step=MAIN_STEPS, drop_rate=0.8,
+                update_interval=10,
+                make_optimizer=lambda params: torch.optim.AdamW(params, lr=1e-3),
+                ).register(trainer)
 DropMaskRefreshHook(rb.sampler, every=50).register(trainer)
 logger = ListLogger()
 LogHook(logger, every=100).register(trainer)
@@ -187,17 +203,17 @@ for name, value, step in logger.scalars:
 # Return versus test drop rate
 # ----------------------------
 #
-# :class:`~torchrl_defog.modules.DeFogInferenceWrapper` keeps each episode's context (held
-# frames, drop spans) and calls the policy on it.
-# :func:`~torchrl_defog.eval.evaluate_drop_rates` runs every test rate and episode in one
-# batched TorchRL env with a ``FrameDropTransform`` at that rate, reproducibly.
+# :class:`~torchrl_defog.modules.DeFogInferenceWrapper` keeps each episode's context
+# (held frames, drop spans) and calls the policy on it.
+# :func:`~torchrl_defog.eval.evaluate_drop_rates` runs every test rate and episode in
+# one batched TorchRL env with a ``FrameDropTransform`` at that rate, reproducibly.
 from torchrl_defog.eval import evaluate_drop_rates
 from torchrl_defog.modules import DeFogInferenceWrapper
 
 agent = DeFogInferenceWrapper(policy, inference_context=CONTEXT)
-sweep = evaluate_drop_rates(agent, "hopper", drop_rates=[0.0, 0.3, 0.6, 0.9], episodes=3,
-                            max_steps=150, target_return=3600.0, agent="DeFog", seed=1000,
-                            progress=False)
+sweep = evaluate_drop_rates(agent, "hopper", drop_rates=[0.0, 0.3, 0.6, 0.9],
+                            episodes=3, max_steps=150, target_return=3600.0,
+                            agent="DeFog", seed=1000, progress=False)
 for row in sweep.summary():
     print(f"drop {row['drop_rate']:.1f}: return {row['return_mean']:6.1f} "
           f"± {row['return_sem']:5.1f} ({row['episodes']} episodes)")
@@ -206,8 +222,8 @@ for row in sweep.summary():
 # The drop curve
 # --------------
 #
-# :func:`~torchrl_defog.eval.plot_drop_curves` writes the curve as a PNG (as ``defog eval``
-# does with ``drop_curve.png``); here it is shown on the page.
+# :func:`~torchrl_defog.eval.plot_drop_curves` writes the curve as a PNG (as ``defog
+# eval`` does with ``drop_curve.png``); here it is shown on the page.
 import matplotlib.pyplot as plt
 
 from torchrl_defog.eval import plot_drop_curves
@@ -225,6 +241,6 @@ plt.show()
 #
 # - ``defog quickstart`` and ``defog train`` run the same stages at real budgets, with
 #   checkpoints, exact resume and logging (:doc:`../guides/cli`).
-# - :doc:`../guides/frame_dropping` covers Markov bursts, a random rate per trajectory and
-#   transition losses; :doc:`../guides/torchrl_dt` puts DeFog into TorchRL's own DT and ODT
-#   scripts.
+# - :doc:`../guides/frame_dropping` covers Markov bursts, a random rate per trajectory
+#   and transition losses; :doc:`../guides/torchrl_dt` puts DeFog into TorchRL's own DT
+#   and ODT scripts.

@@ -111,9 +111,14 @@ def test_python_block_runs_as_written(page, line, lang, code, minari_root, tmp_p
 
 
 def test_code_lines_fit_the_page():
-    """Code on the site is wrapped at the source: no line of a code block is longer than 88
-    characters, so that none scrolls sideways (docs/check_pages.py checks it in a browser)."""
+    """Code on the site is wrapped at the source: no line of a code block, a tutorial or an
+    example script is longer than 88 characters, so that none scrolls sideways
+    (docs/check_pages.py checks it in a browser)."""
     long = [f"{page}:{line + i}: {len(text)} characters" for page, line, lang, code in code_blocks(
         languages=("python", "bash", "yaml", "text", "", "bibtex", "console"))
         if page != "README.md" for i, text in enumerate(code.splitlines(), start=1) if len(text) > MAX_LINE]
+    # the scripts the site shows whole: the tutorials and the examples
+    for script in sorted([*(ROOT / "tutorials").glob("*.py"), *(ROOT / "examples").glob("*.py")]):
+        long += [f"{script.relative_to(ROOT)}:{n}: {len(text)} characters"
+                 for n, text in enumerate(script.read_text().splitlines(), start=1) if len(text) > MAX_LINE]
     assert not long, "code lines over 88 characters:\n" + "\n".join(long)
