@@ -3,7 +3,7 @@ policy file that torch alone loads, and frame-delay arithmetic (ages instead of 
 from .._lazy import lazy_exports
 
 _EXPORTS = {
-    "DeFogController": ".controller", "DeFogStep": ".controller",
+    "DeFogController": ".controller", "DeFogStep": ".controller", "PredictedFill": ".fill",
     "export_policy": ".export", "load_exported": ".export",
     "arrival_spans": ".delay",
     "push_context": ".context", "record_action": ".context",

@@ -17,21 +17,26 @@ import torch
 from torch import nn
 
 from .context import push_context, record_action
+from .fill import PredictedFill, resolve_predictor
 
-__all__ = ["DeFogController", "DeFogStep", "STATE_NAMES", "episode_actions"]
+__all__ = ["DeFogController", "DeFogStep", "STATE_NAMES", "PREDICTOR_STATE_NAMES", "episode_actions"]
 
 #: names of the state tensors of :class:`DeFogStep`, in order
 STATE_NAMES = (
     "ctx_observation", "ctx_action", "ctx_return_to_go", "ctx_drop_span", "ctx_timestep", "fill",
     "held_observation", "held_return_to_go", "held_span", "timestep", "cum_reward", "target",
 )
+#: the state tensors a :class:`DeFogStep` with a predictor adds after :data:`STATE_NAMES`: the
+#: last ``history`` actions sent (``[N, history, act_dim]``, newest first) and the estimate of
+#: the current frame the policy was given (``[N, obs_dim]``)
+PREDICTOR_STATE_NAMES = ("sent_actions", "estimate")
 
 
 class DeFogStep(nn.Module):
     """One control step of a DeFog policy as a pure function of explicit state tensors.
 
     ``forward(observation, delivered, age, reward, start, target_return, frame_return, *state)
-    -> (action, *new_state)`` for ``N`` robots:
+    -> (action, *new_state)`` for ``N`` robots (``state``: the tensors of :attr:`state_names`):
 
     - ``observation`` (float ``[N, obs_dim]``): the newest frame that arrived (ignored where not
       ``delivered``); ``delivered`` (bool ``[N]``); ``age`` (int64 ``[N]``): how many steps old
@@ -56,6 +61,17 @@ class DeFogStep(nn.Module):
     The action is the policy's deterministic one (``TanhDelta``'s mode / ``TanhNormal``'s
     ``tanh(loc)``), rescaled to ``[low, high]``.
 
+    With a ``predictor`` (:class:`~torchrl_defog.modules.DynamicsModel`) the policy is given the
+    model's estimate of the current frame instead of the held one, as
+    :class:`~torchrl_defog.envs.PredictedFrameTransform` does in an env: a frame of age ``a``
+    that is taken is rolled forward through the ``a`` actions sent since it was taken
+    (:class:`~torchrl_defog.deploy.fill.PredictedFill`), otherwise the previous estimate moves
+    one step forward with the action just sent. The drop span and the return-to-go stay the held
+    frame's (the span fed to the model is 0 with ``zero_span=True``). The state gains
+    :data:`PREDICTOR_STATE_NAMES`: the last ``history`` actions sent, so ages up to ``history``
+    are rolled exactly (an older frame is rolled through the ``history`` actions kept), and the
+    estimate.
+
     Args:
         net: the ``DeFogActor`` / ``OnlineDeFogActor`` of a policy (put in eval mode).
 
@@ -65,10 +81,32 @@ class DeFogStep(nn.Module):
         timestep (bool): feed timesteps (the model has a timestep embedding).
         mask (bool): feed the filled-slot mask.
         low, high: action bounds of the policy's distribution.
+        predictor (DynamicsModel or path, optional): fill lost and late frames with its rollouts.
+        zero_span (bool): feed span 0 with a predicted frame (needs a predictor). Defaults to False.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_defog.modules import DeFogActor, DynamicsModel
+        >>> from torchrl_defog.deploy import DeFogStep
+        >>> cfg = DeFogActor.default_config()
+        >>> cfg.n_embd, cfg.n_layer, cfg.n_head, cfg.n_inner = 16, 1, 1, 32
+        >>> step = DeFogStep(DeFogActor(4, 2, cfg, max_drop_span=8), context_len=3,
+        ...                  predictor=DynamicsModel(4, 2, hidden=16, depth=1))
+        >>> state = step.initial_state(1)
+        >>> yes, no, nan = torch.ones(1, dtype=torch.bool), torch.zeros(1, dtype=torch.bool), torch.tensor([float("nan")])
+        >>> out = step(torch.zeros(1, 4), yes, torch.zeros(1, dtype=torch.long), torch.zeros(1), yes,
+        ...            torch.tensor([10.0]), nan, *state)           # step 0
+        >>> action, state = out[0], out[1:]
+        >>> out = step(torch.zeros(1, 4), no, torch.zeros(1, dtype=torch.long), torch.zeros(1), no,
+        ...            torch.tensor([10.0]), nan, *state)           # step 1: lost, one step predicted
+        >>> new = dict(zip(step.state_names, out[1:]))
+        >>> pred, _, _ = step.predictor.model.predict(torch.zeros(1, 4), action)
+        >>> len(step.state_names), torch.allclose(new["estimate"], pred), new["held_span"].tolist()
+        (14, True, [1])
     """
 
     def __init__(self, net: nn.Module, *, context_len: int, drop_span: bool = True, timestep: bool = False,
-                 mask: bool = False, low=-1.0, high=1.0):
+                 mask: bool = False, low=-1.0, high=1.0, predictor=None, zero_span: bool = False):
         super().__init__()
         self.net = net.eval()
         model = net.transformer
@@ -81,22 +119,33 @@ class DeFogStep(nn.Module):
         self.gaussian = type(net).__name__ == "OnlineDeFogActor"
         self.register_buffer("low", torch.as_tensor(low, dtype=torch.float32).expand(self.act_dim).clone())
         self.register_buffer("high", torch.as_tensor(high, dtype=torch.float32).expand(self.act_dim).clone())
+        model = resolve_predictor(predictor)
+        if zero_span and model is None:
+            raise ValueError("zero_span=True feeds span 0 with a predicted frame; it needs a predictor "
+                             "(a DynamicsModel or the path of its dynamics.pt)")
+        self.predictor = None if model is None else PredictedFill(model, self.obs_dim, self.act_dim,
+                                                                  history=self.history)
+        self.zero_span = bool(zero_span)
+        self.state_names = STATE_NAMES + (PREDICTOR_STATE_NAMES if self.predictor is not None else ())
 
     def initial_state(self, n: int, device=None) -> tuple[torch.Tensor, ...]:
         """Zero state for ``n`` robots (every row must ``start`` at its first step)."""
         K, D, A = self.context_len, self.obs_dim, self.act_dim
         f, i = dict(dtype=torch.float32, device=device), dict(dtype=torch.long, device=device)
-        return (
+        state = (
             torch.zeros(n, K, D, **f), torch.zeros(n, K, A, **f), torch.zeros(n, K, 1, **f),
             torch.zeros(n, K, 1, **i), torch.zeros(n, K, 1, **i), torch.zeros(n, **i),
             torch.zeros(n, D, **f), torch.zeros(n, 1, **f), torch.zeros(n, **i), torch.zeros(n, **i),
             torch.zeros(n, self.history, **f), torch.zeros(n, **f),
         )
+        if self.predictor is not None:
+            state += (torch.zeros(n, self.history, A, **f), torch.zeros(n, D, **f))
+        return state
 
     def forward(self, observation, delivered, age, reward, start, target_return, frame_return, ctx_observation,
                 ctx_action,
                 ctx_return_to_go, ctx_drop_span, ctx_timestep, fill, held_observation, held_return_to_go,
-                held_span, timestep, cum_reward, target):
+                held_span, timestep, cum_reward, target, *predictor_state):
         zeros_l = torch.zeros_like(held_span)
         timestep = torch.where(start, zeros_l, timestep + 1)
         # cum_reward[:, a]: the true reward summed before step t - a
@@ -112,10 +161,20 @@ class DeFogStep(nn.Module):
         held_span = torch.where(take, age, held_span + 1)
         held_observation = torch.where(take.unsqueeze(1), observation.to(held_observation.dtype), held_observation)
         held_return_to_go = torch.where(take.unsqueeze(1), rtg.unsqueeze(1), held_return_to_go)
+        shown = held_observation
+        if self.predictor is not None:
+            sent_actions, estimate = predictor_state
+            # a taken frame rolls through the `age` actions sent since it was taken, anything
+            # else is the previous estimate moved one step; a start shows its frame
+            steps = torch.where(take, age.minimum(timestep), torch.ones_like(age))
+            steps = torch.where(start, zeros_l, steps)
+            base = torch.where(take.unsqueeze(1), held_observation, estimate)
+            shown = estimate = self.predictor(base, steps, sent_actions)
+        span_shown = zeros_l if self.zero_span else held_span
         buffers = {"observation": ctx_observation, "action": ctx_action, "return_to_go": ctx_return_to_go,
                    "drop_span": ctx_drop_span, "timestep": ctx_timestep}
-        current = {"observation": held_observation, "return_to_go": held_return_to_go,
-                   "drop_span": held_span.unsqueeze(1), "timestep": timestep.unsqueeze(1)}
+        current = {"observation": shown, "return_to_go": held_return_to_go,
+                   "drop_span": span_shown.unsqueeze(1), "timestep": timestep.unsqueeze(1)}
         ctx, fill, pos, mask = push_context(buffers, fill, start, current)
         params = self.net.forward_at(
             ctx["observation"], ctx["action"], ctx["return_to_go"],
@@ -129,8 +188,12 @@ class DeFogStep(nn.Module):
         squashed = torch.tanh(x.float()).clamp(-lim, lim)
         action = self.low + (self.high - self.low) * (squashed + 1.0) / 2.0
         ctx_action = record_action(ctx["action"], pos, action)
-        return (action, ctx["observation"], ctx_action, ctx["return_to_go"], ctx["drop_span"], ctx["timestep"],
-                fill, held_observation, held_return_to_go, held_span, timestep, cum_reward, target)
+        out = (action, ctx["observation"], ctx_action, ctx["return_to_go"], ctx["drop_span"], ctx["timestep"],
+               fill, held_observation, held_return_to_go, held_span, timestep, cum_reward, target)
+        if self.predictor is not None:
+            kept = torch.where(start.view(-1, 1, 1), torch.zeros_like(sent_actions), sent_actions)[:, :-1]
+            out += (torch.cat((action.unsqueeze(1).to(kept.dtype), kept), dim=1), estimate)
+        return out
 
 
 def _policy_parts(policy):
@@ -202,6 +265,15 @@ class _Streaming:
     @property
     def held_return_to_go(self) -> torch.Tensor:
         return self._state[7].squeeze(-1).clone()
+
+    @property
+    def estimate(self) -> torch.Tensor:
+        """float ``[N, obs_dim]``: the observation the policy was given at the last step (the held
+        frame, or with a predictor the model's estimate of the current frame)."""
+        if self._state is None:
+            raise RuntimeError("call reset(observation, target_return) first.")
+        names = list(self.state_names)
+        return self._state[names.index("estimate" if "estimate" in names else "held_observation")].clone()
 
     @property
     def state(self) -> tuple:
@@ -300,6 +372,15 @@ class DeFogController(_Streaming):
     - ``reward``: the true reward of the previous action. Rewards are assumed to arrive at every
       step (they are the robot's own measurement; the frame is what the link loses): the
       cumulative reward stays true, the return-to-go the model sees is the held one.
+    - ``predictor`` (a :class:`~torchrl_defog.modules.DynamicsModel` or the path of its
+      ``dynamics.pt``, from ``defog dynamics``): the policy is given the model's estimate of the
+      current frame instead of the held one, as :class:`~torchrl_defog.envs.PredictedFrameTransform`
+      gives it in an env (tested action for action against it): a lost frame is the previous
+      estimate moved one step forward with the action just sent, a frame ``a`` steps late is
+      rolled forward through the ``a`` actions sent since it was taken. The drop span and the
+      return-to-go stay the held frame's; ``zero_span=True`` feeds span 0 instead (as the
+      transform's ``zero_span``). A predictor for other observation / action sizes than the
+      policy's raises ``ValueError`` naming both. :attr:`estimate` is what the policy was given.
 
     Bad input: a wrong observation size, a negative age, an age above the elapsed steps or a
     reward of the wrong shape raise ``ValueError`` naming the value and what was expected. A
@@ -322,15 +403,33 @@ class DeFogController(_Streaming):
         >>> a = ctrl.act(torch.randn(4), 0.5, age=1)  # a late frame: one step old
         >>> a.shape, ctrl.drop_span.tolist()
         (torch.Size([2]), [1])
+
+        With a dynamics model, the frame 2 steps late is rolled forward through the 2 actions
+        sent since it was taken:
+
+        >>> from torchrl_defog.modules import DynamicsModel
+        >>> model = DynamicsModel(4, 2, hidden=32, depth=2)
+        >>> ctrl = DeFogController(make_defog_policy(DeFogActor(4, 2, cfg, max_drop_span=20)), context_len=5,
+        ...                        predictor=model)
+        >>> frames = torch.randn(2, 4)
+        >>> a0 = ctrl.reset(frames[0], target_return=100.0)                 # step 0
+        >>> a1, a2 = ctrl.act(None, reward=1.0), ctrl.act(None, reward=1.0)  # steps 1, 2: lost
+        >>> a3 = ctrl.act(frames[1], reward=1.0, age=2)   # step 3: the frame of step 1 arrives
+        >>> ref = model.rollout(frames[1], torch.stack([a1, a2]))[-1]
+        >>> torch.allclose(ctrl.estimate, ref), ctrl.drop_span.tolist()
+        (True, [2])
     """
 
     def __init__(self, policy, *, context_len: int, device: Union[str, torch.device, None] = None,
-                 nonfinite: str = "drop", env: Optional[str] = None, method: Optional[str] = None):
+                 nonfinite: str = "drop", env: Optional[str] = None, method: Optional[str] = None,
+                 predictor=None, zero_span: bool = False):
         self._init_streaming(nonfinite)
         net, span, ts, mask, low, high = _policy_parts(policy)
         self.device = torch.device(device) if device is not None else next(net.parameters()).device
         self.step_module = DeFogStep(net, context_len=context_len, drop_span=span, timestep=ts, mask=mask,
-                                     low=low, high=high).to(self.device).eval()
+                                     low=low, high=high, predictor=predictor,
+                                     zero_span=zero_span).to(self.device).eval()
+        self.state_names = self.step_module.state_names
         self.obs_dim, self.act_dim = self.step_module.obs_dim, self.step_module.act_dim
         self.context_len, self.max_drop_span = self.step_module.context_len, self.step_module.max_drop_span
         self.env, self.method = env, method

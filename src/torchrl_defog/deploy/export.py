@@ -10,10 +10,16 @@ context as explicit state tensors::
 
 (``frame_return``: the true cumulative reward before the frame's step if known, else NaN.)
 
-``state`` is the 12 tensors named in ``defog.json`` (all zeros before the first step; each
-row's first step has ``start=True``). ``defog.json`` (metadata inside the file) lists the inputs,
+``state`` is the 12 tensors named in ``defog.json`` (14 with a predictor; all zeros before the
+first step; each row's first step has ``start=True``). ``defog.json`` (metadata inside the file) lists the inputs,
 the state names / shapes / dtypes, ``obs_dim``, ``act_dim``, ``context_len``,
-``max_drop_span``, the env and target return of the checkpoint.
+``max_drop_span``, the env and target return of the checkpoint, and the predictor's sizes.
+
+With ``predictor=`` (``--predictor dynamics.pt``) the file holds the dynamics model too and fills
+lost and late frames itself, as :class:`~torchrl_defog.deploy.DeFogController` does: the rollout
+through the actions sent since a frame was taken is a ``torch.while_loop`` of as many model steps
+as the oldest frame needs (none for on-time frames). A TorchScript file cannot branch on data:
+its fill always runs ``max_drop_span + 1`` masked model steps (same actions, slower).
 
 Formats:
 
@@ -42,7 +48,7 @@ from typing import Union
 
 import torch
 
-from .controller import STATE_NAMES, _Streaming
+from .controller import _Streaming
 
 __all__ = ["export_policy", "load_exported", "ExportedPolicy", "INPUT_NAMES"]
 
@@ -59,10 +65,37 @@ def _example_inputs(step, n: int) -> tuple:
     )
 
 
-def export_policy(source, out: Union[str, Path], *, batch_size: int = 1, format: str = "program") -> dict:
+def export_policy(source, out: Union[str, Path], *, batch_size: int = 1, format: str = "program",
+                  predictor=None, zero_span: bool = False) -> dict:
     """Writes the policy of ``source`` (a checkpoint path or a
     :class:`~torchrl_defog.deploy.DeFogController`) to ``out`` for ``batch_size`` robots.
-    Returns the metadata written (``"format"`` says which format was used)."""
+    Returns the metadata written (``"format"`` says which format was used).
+
+    ``predictor`` (a :class:`~torchrl_defog.modules.DynamicsModel` or the path of its
+    ``dynamics.pt``) and ``zero_span`` go into the file with a checkpoint path (a controller
+    carries its own: build it with ``DeFogController(..., predictor=...)``).
+
+    Examples:
+        >>> import tempfile, torch
+        >>> from pathlib import Path
+        >>> from torchrl_defog.modules import DeFogActor, DynamicsModel, make_defog_policy
+        >>> from torchrl_defog.deploy import DeFogController, export_policy, load_exported
+        >>> cfg = DeFogActor.default_config()
+        >>> cfg.n_embd, cfg.n_layer, cfg.n_head, cfg.n_inner = 16, 1, 1, 32
+        >>> ctrl = DeFogController(make_defog_policy(DeFogActor(4, 2, cfg, max_drop_span=8)), context_len=3,
+        ...                        predictor=DynamicsModel(4, 2, hidden=16, depth=1))
+        >>> path = Path(tempfile.mkdtemp()) / "policy.pt2"
+        >>> meta = export_policy(ctrl, path)
+        >>> meta["format"], meta["predictor"]["observation_dim"], len(meta["state"])
+        ('program', 4, 14)
+        >>> pol = load_exported(path)                      # torch alone, the predictor inside
+        >>> frames = torch.randn(2, 4)
+        >>> a = [pol.reset(frames[0], 10.0), ctrl.reset(frames[0], 10.0)]
+        >>> a = [pol.act(None, 1.0), ctrl.act(None, 1.0)]                      # lost
+        >>> a = [pol.act(frames[1], 1.0, age=1), ctrl.act(frames[1], 1.0, age=1)]  # late
+        >>> torch.allclose(a[0], a[1], atol=1e-5), torch.allclose(pol.estimate, ctrl.estimate, atol=1e-5)
+        (True, True)
+    """
     from .controller import DeFogController
 
     if format not in ("program", "aoti", "torchscript"):
@@ -70,7 +103,13 @@ def export_policy(source, out: Union[str, Path], *, batch_size: int = 1, format:
     if int(batch_size) < 1:
         raise ValueError(f"batch_size must be >= 1, got {batch_size}.")
     n = int(batch_size)
-    ctrl = source if isinstance(source, DeFogController) else DeFogController.from_checkpoint(source, device="cpu")
+    if isinstance(source, DeFogController):
+        if predictor is not None or zero_span:
+            raise ValueError("export_policy(controller, predictor=/zero_span=): the controller carries its "
+                             "own fill; build it with DeFogController(..., predictor=..., zero_span=...)")
+        ctrl = source
+    else:
+        ctrl = DeFogController.from_checkpoint(source, device="cpu", predictor=predictor, zero_span=zero_span)
     step = copy.deepcopy(ctrl.step_module).cpu().eval()
     for p in step.parameters():
         p.requires_grad_(False)
@@ -82,7 +121,9 @@ def export_policy(source, out: Union[str, Path], *, batch_size: int = 1, format:
         "target_return": getattr(ctrl, "target_return", None),
         "inputs": list(INPUT_NAMES),
         "state": [{"name": name, "shape": list(t.shape), "dtype": str(t.dtype).replace("torch.", "")}
-                  for name, t in zip(STATE_NAMES, args[len(INPUT_NAMES):])],
+                  for name, t in zip(step.state_names, args[len(INPUT_NAMES):])],
+        "predictor": None if step.predictor is None else {**step.predictor.model.config(),
+                                                          "zero_span": step.zero_span},
         "torch": torch.__version__,
     }
     out = Path(out)
@@ -131,6 +172,7 @@ class ExportedPolicy(_Streaming):
         self.context_len, self.max_drop_span = int(m["context_len"]), int(m["max_drop_span"])
         self.batch_size = int(m["batch_size"])
         self.target_return = m.get("target_return")
+        self.state_names = tuple(s["name"] for s in m["state"])
         self.device = torch.device("cpu")
 
     def _initial_state(self, n: int) -> tuple:

@@ -11,6 +11,11 @@ def add_arguments(p) -> None:
     p.add_argument("--format", choices=("program", "aoti", "torchscript"), default="program",
                    help="program: torch.export (portable); aoti: AOTInductor, compiled for this CPU "
                         "(fastest, needs a C++ compiler); torchscript: torch.jit.trace")
+    p.add_argument("--predictor", default=None, metavar="PATH",
+                   help="a dynamics model (dynamics.pt from `defog dynamics`) put in the file: lost frames are "
+                        "predicted from the last estimate, late ones rolled forward through the actions sent since")
+    p.add_argument("--zero-span", action="store_true",
+                   help="with --predictor: feed drop span 0 with a predicted frame")
 
 
 def run(args) -> int:
@@ -18,7 +23,8 @@ def run(args) -> int:
     from .export import export_policy
 
     try:
-        meta = export_policy(args.checkpoint, args.out, batch_size=args.batch_size, format=args.format)
+        meta = export_policy(args.checkpoint, args.out, batch_size=args.batch_size, format=args.format,
+                             predictor=args.predictor, zero_span=args.zero_span)
     except (ValueError, FileNotFoundError) as err:
         if isinstance(err, CheckpointError):
             raise
@@ -26,6 +32,9 @@ def run(args) -> int:
 
         print(f"defog export: error: {err}", file=sys.stderr)
         return 2
+    pred = meta["predictor"]
+    fill = "" if pred is None else (f", predictor {pred['depth']}x{pred['hidden']}"
+                                    f"{' (span 0)' if pred['zero_span'] else ''}")
     print(f"wrote {args.out} ({meta['format']}, {meta['batch_size']} robot(s), obs {meta['obs_dim']}, "
-          f"action {meta['act_dim']}, K {meta['context_len']}, env {meta['env']})")
+          f"action {meta['act_dim']}, K {meta['context_len']}, env {meta['env']}{fill})")
     return 0

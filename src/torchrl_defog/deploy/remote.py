@@ -156,16 +156,18 @@ def run_operator(controller, sock: socket.socket, *, dt: float, env: Optional[st
 
 
 def operator_main(checkpoint: str, port_pipe, *, dt: float, idle_s: float = 30.0, threads: int = 1,
-                  fail_after: Optional[int] = None) -> None:
-    """Child-process entry: loads ``checkpoint``, binds 127.0.0.1, sends its port (or an error)
-    through ``port_pipe``, serves. ``fail_after`` (tests): exit silently after that many packets."""
+                  fail_after: Optional[int] = None, predictor: Optional[str] = None, zero_span: bool = False) -> None:
+    """Child-process entry: loads ``checkpoint`` (and the dynamics model ``predictor``, a
+    ``dynamics.pt`` path, that fills lost and late frames), binds 127.0.0.1, sends its port (or
+    an error) through ``port_pipe``, serves. ``fail_after`` (tests): exit silently after that
+    many packets."""
     import torch
 
     torch.set_num_threads(threads)
     try:
         from .controller import DeFogController
 
-        ctrl = DeFogController.from_checkpoint(checkpoint)
+        ctrl = DeFogController.from_checkpoint(checkpoint, predictor=predictor, zero_span=zero_span)
     except Exception as err:  # noqa: BLE001 - reported to the robot side
         port_pipe.send(("error", f"{type(err).__name__}: {err}"))
         return

@@ -5,7 +5,9 @@ the robot (the MuJoCo env, real time, one control step per ``dt``). Conditions: 
 link per ``--loss`` rate (no delay), one per ``--delay-ms`` mean (exponential delays, no loss),
 and any ``--link SPEC`` (``ge:P_GB:P_BG[:LOSS_GOOD:LOSS_BAD[:DELAY_MS]]`` bursts,
 ``trace:FILE`` recorded arrival times). Writes ``remote.csv`` / ``remote.json`` and
-``remote.png`` (return vs loss rate, return vs mean delay) to ``--out``.
+``remote.png`` (return vs loss rate, return vs mean delay) to ``--out``. With ``--predictor
+dynamics.pt`` (``defog dynamics``) every operator fills lost and late frames with the model's
+rollouts (``--zero-span``: span 0 with a predicted frame).
 """
 from __future__ import annotations
 
@@ -24,6 +26,10 @@ def add_arguments(p) -> None:
     p.add_argument("--deadline-ms", type=float, default=None, help="reply deadline after a step starts (default: the env's dt)")
     p.add_argument("--operator-timeout", type=float, default=2.0, help="seconds without any reply before the robot gives up")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--predictor", default=None, metavar="PATH",
+                   help="dynamics model (dynamics.pt from `defog dynamics`): every operator predicts lost frames "
+                        "and rolls late ones forward through the actions sent since")
+    p.add_argument("--zero-span", action="store_true", help="with --predictor: feed drop span 0 with a predicted frame")
     p.add_argument("--out", default="remote")
 
 
@@ -35,8 +41,10 @@ def _conditions(args) -> list:
     return conds
 
 
-def start_operator(checkpoint: str, *, dt: float, idle_s: float = 30.0, fail_after=None, start_timeout: float = 120.0):
-    """``(process, port)`` of an operator child process serving ``checkpoint`` on 127.0.0.1."""
+def start_operator(checkpoint: str, *, dt: float, idle_s: float = 30.0, fail_after=None, start_timeout: float = 120.0,
+                   predictor=None, zero_span: bool = False):
+    """``(process, port)`` of an operator child process serving ``checkpoint`` (with the dynamics
+    model at the path ``predictor``, if given) on 127.0.0.1."""
     import multiprocessing as mp
 
     from .remote import OperatorLost, operator_main
@@ -44,7 +52,9 @@ def start_operator(checkpoint: str, *, dt: float, idle_s: float = 30.0, fail_aft
     ctx = mp.get_context("spawn")
     parent, child = ctx.Pipe()
     proc = ctx.Process(target=operator_main, args=(checkpoint, child),
-                       kwargs=dict(dt=dt, idle_s=idle_s, fail_after=fail_after), daemon=True)
+                       kwargs=dict(dt=dt, idle_s=idle_s, fail_after=fail_after,
+                                   predictor=None if predictor is None else str(predictor), zero_span=zero_span),
+                       daemon=True)
     proc.start()
     if not parent.poll(start_timeout):
         proc.terminate()
@@ -83,6 +93,14 @@ def run(args) -> int:
             print(f"defog remote: error: checkpoint {path!r} does not exist", file=sys.stderr)
             return 2
         named.append((name, path))
+    if args.zero_span and args.predictor is None:
+        print("defog remote: error: --zero-span feeds span 0 with a predicted frame; it needs --predictor PATH",
+              file=sys.stderr)
+        return 2
+    if args.predictor is not None and not Path(args.predictor).is_file():
+        print(f"defog remote: error: predictor {args.predictor!r} does not exist (train one with `defog dynamics`)",
+              file=sys.stderr)
+        return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -96,7 +114,7 @@ def run(args) -> int:
         deadline = dt if args.deadline_ms is None else args.deadline_ms / 1000.0
         obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
         try:
-            proc, port = start_operator(path, dt=dt)
+            proc, port = start_operator(path, dt=dt, predictor=args.predictor, zero_span=args.zero_span)
         except (ValueError, OperatorLost) as err:
             print(f"defog remote: error: {err}", file=sys.stderr)
             env.close()
@@ -114,7 +132,8 @@ def run(args) -> int:
                                                  operator_timeout_s=args.operator_timeout))
                 rets = [x.ret for x in eps]
                 steps = sum(x.steps for x in eps)
-                row = dict(policy=name, link=spec, loss=loss, mean_delay_ms=delay, episodes=len(eps),
+                row = dict(policy=name, link=spec, loss=loss, mean_delay_ms=delay, predictor=args.predictor,
+                           zero_span=bool(args.zero_span), episodes=len(eps),
                            return_mean=float(np.mean(rets)), return_std=float(np.std(rets)),
                            steps=steps, on_time=sum(x.on_time for x in eps) / max(steps, 1),
                            measured_loss=sum(x.frames_lost for x in eps) / max(steps, 1),
