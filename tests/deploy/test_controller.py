@@ -6,7 +6,8 @@ from torchrl_defog.deploy import DeFogController
 from torchrl_defog.deploy.controller import episode_actions
 
 
-def _hopper_env(drop_rate, seed, target, n=None):
+def _hopper_env(drop_rate, seed, target, n=None, fill=None):
+    """Hopper with FrameDropTransform (and ``fill``, e.g. a PredictedFrameTransform, right after)."""
     from torchrl.envs import Compose, DoubleToFloat, GymEnv, InitTracker, StepCounter, TargetReturn, TransformedEnv
 
     from torchrl_defog import FrameDropTransform
@@ -17,6 +18,7 @@ def _hopper_env(drop_rate, seed, target, n=None):
         DoubleToFloat(), StepCounter(), InitTracker(),
         TargetReturn(target, out_keys=["return_to_go"], mode="reduce"),
         FrameDropTransform(drop_rate, in_keys=["observation", "return_to_go"], seed=seed),
+        *([] if fill is None else [fill]),
     ))
     env.set_seed(seed)
     return env

@@ -160,3 +160,29 @@ def test_defog_remote_cli_bad_checkpoint(tmp_path, capsys):
     assert main(["remote", f"DeFog={tmp_path / 'nope.pt'}", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "defog remote: error: checkpoint" in err and "nope.pt" in err
+
+
+def test_defog_remote_cli_with_predictor(tiny_checkpoint, tmp_path, capsys):
+    from torchrl_defog.cli import main
+    from torchrl_defog.modules import DynamicsModel
+
+    dyn = DynamicsModel(11, 3, hidden=16, depth=1).save(tmp_path / "dynamics.pt")
+    out = tmp_path / "remote"
+    rc = main(["remote", f"DeFog={tiny_checkpoint}", "--predictor", str(dyn), "--loss", "0.5", "--delay-ms", "16",
+               "--episodes", "1", "--max-steps", "25", "--out", str(out)])
+    assert rc == 0
+    rows = json.loads((out / "remote.json").read_text())
+    assert [r["link"] for r in rows] == ["bernoulli:0.5", "bernoulli:0:16"]
+    assert all(r["predictor"] == str(dyn) and r["zero_span"] is False for r in rows)
+    capsys.readouterr()
+    # a predictor for another env: the operator refuses it, naming both sizes
+    bad = DynamicsModel(17, 6, hidden=8, depth=1).save(tmp_path / "walker.pt")
+    assert main(["remote", f"DeFog={tiny_checkpoint}", "--predictor", str(bad), "--loss", "0", "--delay-ms",
+                 "--episodes", "1", "--max-steps", "5", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "operator could not load" in err and "observations of size 17" in err and "observations of size 11" in err
+    assert main(["remote", f"DeFog={tiny_checkpoint}", "--predictor", str(tmp_path / "nope.pt"), "--out",
+                 str(out)]) == 2
+    assert "predictor" in capsys.readouterr().err
+    assert main(["remote", f"DeFog={tiny_checkpoint}", "--zero-span", "--out", str(out)]) == 2
+    assert "needs --predictor" in capsys.readouterr().err
