@@ -116,16 +116,18 @@ def test_exported_predictor_matches_eager(tiny_checkpoint, tmp_path, fmt):
     obs = torch.randn(T, 2, 11, generator=g)
     delivered = torch.rand(T, 2, generator=g) > 0.5
     age = torch.randint(0, 4, (T, 2), generator=g)
-    delivered[22:26] = False
-    age[26] = torch.tensor([0, 20])   # row 1: older than the actions kept (history 17), rolled through 17
+    delivered[4:25], delivered[25] = False, True   # a blackout, then
+    age[25] = torch.tensor([0, 20])   # row 1: a frame older than the actions kept (17), rolled through 17
     age = torch.minimum(age, torch.arange(T).unsqueeze(1))
     a, b = [pol.reset(obs[0], 3600.0)], [ctrl.reset(obs[0], 3600.0)]
     for t in range(1, T):
         a.append(pol.act(obs[t], 1.0, delivered=delivered[t], age=age[t]))
         b.append(ctrl.act(obs[t], 1.0, delivered=delivered[t], age=age[t]))
         torch.testing.assert_close(pol.estimate, ctrl.estimate, atol=1e-5, rtol=1e-5)
+        if t == 25:
+            assert ctrl.drop_span.tolist() == pol.drop_span.tolist() == [0, 20]
     torch.testing.assert_close(torch.stack(a), torch.stack(b), atol=1e-5, rtol=1e-5)
-    assert ctrl.clamped_ages >= 1
+    assert ctrl.clamped_ages == 1
 
 
 def test_export_cli_bad_predictor(tiny_checkpoint, tmp_path, capsys):
