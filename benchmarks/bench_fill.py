@@ -92,6 +92,7 @@ def main() -> None:
             for s, stream in STREAMS.items():
                 for v in order:
                     cells[p, s, v].append(_median_step_ms(pair[v], stream, args.reps, obs))
+        print(f"  round {r + 1}/{args.repeats} done ({time.perf_counter() - t0:.0f} s)", flush=True)
     print(f"{args.preset} (hidden {cfg.hidden}, {cfg.n_layer} layers, K {cfg.context_len}), predictor "
           f"{model.depth}x{model.hidden}, batch 1, {args.threads} thread(s), medians of {args.reps} steps, "
           f"{args.repeats} rounds in alternating order ({time.perf_counter() - t0:.0f} s):")
