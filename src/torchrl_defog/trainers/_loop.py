@@ -11,16 +11,13 @@ trainer beyond its public methods; each such read is marked ``TORCHRL WORKAROUND
 """
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Callable
+from typing import Callable
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.trainers import OptimizationStepper, Trainer
 
 from ..interrupt import raise_pending
-
-if TYPE_CHECKING:
-    from .trainer import OfflineTrainer
 
 __all__ = ["TORCHRL_STAGES"]
 

@@ -11,15 +11,15 @@ next to the error of holding the first frame, which is what an agent without a p
 """
 from __future__ import annotations
 
-import math
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict
 from pathlib import Path
 from typing import Optional
 
 import torch
 from tensordict import TensorDictBase
 
+from ..configs.dynamics import DynamicsConfig
 from ..data import TrajectoryIndex, make_transition_buffer
 from ..errors import CheckpointError
 from ..io import load_checkpoint, save_checkpoint
@@ -27,49 +27,6 @@ from ..modules.dynamics import DynamicsModel
 from ..objectives.dynamics import DynamicsLoss
 
 __all__ = ["DynamicsConfig", "train_dynamics", "open_loop_error", "split_episodes"]
-
-
-@dataclass
-class DynamicsConfig:
-    """How :func:`train_dynamics` builds and trains the model.
-
-    Attributes:
-        hidden (int): units per hidden layer. Defaults to 256.
-        depth (int): hidden layers. Defaults to 3.
-        ensemble_size (int): networks in the ensemble (their spread is an output). Defaults to 1.
-        predict_reward (bool): also learn the reward (a predicted return-to-go). Defaults to False.
-        steps (int): Adam steps. Defaults to 20000.
-        batch_size (int): transitions per step. Defaults to 256.
-        lr (float): Adam learning rate. Defaults to 1e-3.
-        holdout (float): share of the episodes held out for the open-loop error. Defaults to 0.1.
-        horizon (int): the open-loop error is measured for k = 1 ... horizon. Defaults to 20.
-        seed (int): fixes the split, the initialisation and the batches. Defaults to 0.
-    """
-
-    hidden: int = 256
-    depth: int = 3
-    ensemble_size: int = 1
-    predict_reward: bool = False
-    steps: int = 20000
-    batch_size: int = 256
-    lr: float = 1e-3
-    holdout: float = 0.1
-    horizon: int = 20
-    seed: int = 0
-
-    def __post_init__(self):
-        for name in ("hidden", "depth", "ensemble_size", "steps", "batch_size", "horizon"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or int(value) != value or value < 1:
-                raise ValueError(f"DynamicsConfig.{name} must be an integer >= 1, got {value!r}")
-        if not (0.0 < float(self.holdout) < 1.0):
-            raise ValueError(f"DynamicsConfig.holdout must be in (0, 1), got {self.holdout!r}")
-        if not (math.isfinite(float(self.lr)) and self.lr > 0):
-            raise ValueError(f"DynamicsConfig.lr must be a positive number, got {self.lr!r}")
-
-    @classmethod
-    def field_names(cls) -> list:
-        return [f.name for f in fields(cls)]
 
 
 def split_episodes(data: TensorDictBase, holdout: float, seed: int = 0):

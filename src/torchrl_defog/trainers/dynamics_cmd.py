@@ -11,7 +11,10 @@ HELP = "train a dynamics model on a dataset (the predictor of lost frames) and r
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from .dynamics import DynamicsConfig
+    from ..configs.docs import field_docs
+    from ..configs.dynamics import DynamicsConfig
+
+    docs = field_docs(DynamicsConfig)
 
     p.add_argument("--env", default="hopper", help="environment short name (hopper, walker2d, halfcheetah)")
     p.add_argument("--level", default="medium", help="dataset level (expert, medium, medium-replay, ...)")
@@ -27,19 +30,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     for f in fields(DynamicsConfig):
         flag = f"--{f.name.replace('_', '-')}"
         if f.type in (bool, "bool"):
-            g.add_argument(flag, dest=f"dyn_{f.name}", action="store_true", help=_FIELD_HELP[f.name])
+            g.add_argument(flag, dest=f"dyn_{f.name}", action="store_true", help=docs[f.name])
         else:
             kind = {"int": int, "float": float}[f.type if isinstance(f.type, str) else f.type.__name__]
-            g.add_argument(flag, dest=f"dyn_{f.name}", type=kind, default=f.default, help=_FIELD_HELP[f.name])
-
-
-_FIELD_HELP = {
-    "hidden": "units per hidden layer", "depth": "hidden layers", "ensemble_size": "networks in the ensemble",
-    "predict_reward": "also learn the reward (for a predicted return-to-go)", "steps": "Adam steps",
-    "batch_size": "transitions per step", "lr": "Adam learning rate",
-    "holdout": "share of episodes held out for the open-loop error",
-    "horizon": "the open-loop error is reported for k = 1 ... horizon", "seed": "split, initialisation and batches",
-}
+            g.add_argument(flag, dest=f"dyn_{f.name}", type=kind, default=f.default, metavar=f.name.upper(),
+                          help=docs[f.name])
 
 
 def run(args: argparse.Namespace) -> int:
