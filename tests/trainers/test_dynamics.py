@@ -164,3 +164,39 @@ def test_an_interrupted_stage_resumes_to_the_uninterrupted_weights(tmp_path, mon
     assert report["resumed_at"] == 20 and not ck.exists()  # val steps (every 10th) call the loss too
     for (k, a), b in zip(straight.state_dict().items(), resumed.state_dict().values()):
         assert torch.equal(a, b), k
+
+
+def test_defog_dynamics_under_sigterm_exits_143_and_resumes_to_the_straight_weights(tiny_dataset_root, tmp_path):
+    """SIGTERM from outside (a scheduler, ``timeout``): the stage saves, says how to continue, exits
+    with 143; the same command with --resume ends on the weights of a run never stopped."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from torchrl_defog.cli import main
+
+    def args(out):
+        return ["dynamics", "--dataset-root", str(tiny_dataset_root), "--out", str(out), "--steps", "5000",
+                "--hidden", "16", "--depth", "1", "--batch-size", "32", "--horizon", "3", "--no-progress"]
+
+    out, ref = tmp_path / "run", tmp_path / "ref"
+    proc = subprocess.Popen([sys.executable, "-m", "torchrl_defog.cli", *args(out)], text=True,
+                            env={**os.environ, "OMP_NUM_THREADS": "1"},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    stage = out / "dynamics_checkpoint.pt"
+    deadline = time.monotonic() + 120
+    while not stage.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)  # the first periodic save (step 2000): the stage is under way
+    assert proc.poll() is None, "the stage ended before it could be stopped"
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err[-3000:]
+    assert f"saved {stage}; continue with the same command and --resume" in err
+    assert "Traceback" not in err and not (out / "dynamics.pt").exists()
+    assert main([*args(out), "--resume"]) == 0
+    assert main(args(ref)) == 0
+    a = DynamicsModel.from_checkpoint(out / "dynamics.pt").state_dict()
+    b = DynamicsModel.from_checkpoint(ref / "dynamics.pt").state_dict()
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
