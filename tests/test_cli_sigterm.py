@@ -111,7 +111,7 @@ def test_quickstart_sigterm_in_dt_training_then_the_rerun_resumes_it(tmp_path, m
 
     out = tmp_path / "qs"
     args = ["quickstart", "--out", str(out), "--preset", "tiny", "--data-steps", "1500", "--episodes", "1",
-            "--drop-rates", "0,0.8", "--max-steps", "20", "--no-progress"]
+            "--drop-rates", "0,0.8", "--max-steps", "20", "--no-progress", "--jobs", "1"]
     made = []
 
     class SignalInDT(OfflineTrainer):  # the second training of the quickstart is DT's
@@ -137,6 +137,40 @@ def test_quickstart_sigterm_in_dt_training_then_the_rerun_resumes_it(tmp_path, m
     assert "reusing trained defog" in log and "training dt (20 main steps) (resuming)" in log
     assert "return (normalised score) per test drop rate" in log
     cfg, _ = for_method(get_preset("tiny", seed=0, dataset_root=str(out / "data")), "dt")
+    straight = recipe.train_run(cfg, tmp_path / "dt_ref", progress=False)
+    assert _state_equal(load_checkpoint(straight["final"])["policy_state"],
+                        load_checkpoint(out / "dt" / "final.pt")["policy_state"])
+
+
+def test_quickstart_sigterm_with_the_trainings_side_by_side_saves_both_and_the_rerun_resumes(tmp_path):
+    """``--jobs 2`` (the default): SIGTERM to the command reaches both training processes, each
+    saves its checkpoint, the command exits with 143 and names both; the rerun resumes them."""
+    from torchrl_defog.configs import get_preset
+    from torchrl_defog.trainers.algorithms import for_method
+
+    out = tmp_path / "qs"
+    args = ["quickstart", "--out", str(out), "--preset", "tiny", "--data-steps", "1500", "--steps", "1500",
+            "--finetune-steps", "10", "--episodes", "1", "--drop-rates", "0,0.8", "--max-steps", "20",
+            "--no-progress"]
+    proc = subprocess.Popen([sys.executable, "-m", "torchrl_defog.cli", *args], env=ENV, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    checkpoints = [out / "defog" / "checkpoint.pt", out / "dt" / "checkpoint.pt"]
+    deadline = time.monotonic() + 180
+    while not all(c.exists() for c in checkpoints) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)  # both trainings under way (the tiny preset saves every 10 steps)
+    assert proc.poll() is None, "the trainings ended before they could be stopped"
+    proc.send_signal(signal.SIGTERM)
+    stdout, err = proc.communicate(timeout=180)
+    assert proc.returncode == 143, err[-3000:]
+    assert "trainings side by side" in stdout
+    assert (f"interrupted: rerun the same command to resume from {checkpoints[0]}, {checkpoints[1]}" in stdout
+            or f"interrupted: rerun the same command to resume from {checkpoints[1]}, {checkpoints[0]}" in stdout), stdout
+    _clean(err)
+    assert not (out / "dt" / "final.pt").exists()
+    assert 0 < load_checkpoint(checkpoints[1])["trainer"]["step"] < 1500
+
+    assert defog(args) == 0  # the rerun: both resumed side by side, then the sweep
+    cfg, _ = for_method(get_preset("tiny", seed=0, steps=1500, dataset_root=str(out / "data")), "dt")
     straight = recipe.train_run(cfg, tmp_path / "dt_ref", progress=False)
     assert _state_equal(load_checkpoint(straight["final"])["policy_state"],
                         load_checkpoint(out / "dt" / "final.pt")["policy_state"])

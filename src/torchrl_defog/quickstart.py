@@ -5,6 +5,11 @@
 3. evaluate DeFog, DeFog without finetuning and DT across test drop rates 0.0 ... 0.9;
 4. write the table (CSV/JSON) and the plot ``drop_curve.png``.
 
+The two trainings run side by side, one process each with one torch thread (``--jobs 2``, the
+default): on 2 cores that is the fastest way on a quiet machine and the one that does not stall on
+a busy one (``BENCHMARKS.md``, "Threads"). ``--jobs 1`` trains them one after the other in this
+process.
+
 Re-running it reuses what is already there (dataset, finished runs) and resumes an interrupted
 training from its checkpoint. Ctrl-C and SIGTERM (a scheduler, ``timeout``, a container stop) stop
 it the same way: a training saves its checkpoint after the step under way; the exit status is 130
@@ -39,6 +44,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-steps", type=int, default=1000, help="eval episode cap")
     p.add_argument("--num-threads", type=int, default=RunConfig.num_threads, metavar="N",
                    help=field_docs()["num_threads"])
+    p.add_argument("--jobs", type=int, default=2, metavar="N",
+                   help="trainings run side by side, one process each (1: one after the other, in this process)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -50,6 +57,8 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     progress = not args.no_progress
     try:
+        if args.jobs < 1:
+            raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
         rates = parse_rates(args.drop_rates)
         overrides = {"seed": args.seed, "dataset_root": str(out / "data")}
         if args.steps is not None:
@@ -94,25 +103,33 @@ def _stages(args, base, out: Path, rates, progress: bool, t0: float) -> int:
         print(f"[1/3] reusing dataset {ds_dir}")
 
     # 2. training
-    runs = {}
     from .trainers.algorithms import for_method
 
+    runs, todo = {}, []
     for method in ("defog", "dt"):
         cfg, _ = for_method(base, method)  # DT does not read --finetune-steps: the preset's value stays
-        run_dir = out / method
-        final = run_dir / "final.pt"
-        if final.exists():
-            print(f"[2/3] reusing trained {method}: {final}")
-        else:
-            resume = (run_dir / "checkpoint.pt").exists()
-            stages = METHODS.get(method).stages(cfg)
-            print(f"[2/3] training {method} ({' + '.join(f'{s.steps(cfg)} {s.name}' for s in stages)} steps)"
-                  + (" (resuming)" if resume else ""))
-            res = train_run(cfg, run_dir, resume=resume, progress=progress)
-            if res.get("interrupted"):
-                print(f"interrupted: rerun the same command to resume from {res['checkpoint']}")
-                return exit_code()
-        runs[method] = run_dir
+        run_dir = runs[method] = out / method
+        if (run_dir / "final.pt").exists():
+            print(f"[2/3] reusing trained {method}: {run_dir / 'final.pt'}")
+            continue
+        resume = (run_dir / "checkpoint.pt").exists()
+        stages = METHODS.get(method).stages(cfg)
+        todo.append((method, cfg, run_dir, resume))
+        print(f"[2/3] training {method} ({' + '.join(f'{s.steps(cfg)} {s.name}' for s in stages)} steps)"
+              + (" (resuming)" if resume else ""))
+    stopped_here = False
+    if len(todo) > 1 and args.jobs > 1:
+        results, stopped_here = _train_side_by_side(todo, min(args.jobs, len(todo)))
+    else:
+        results = {}
+        for method, cfg, run_dir, resume in todo:
+            results[method] = train_run(cfg, run_dir, resume=resume, progress=progress)
+            if results[method].get("interrupted"):
+                break
+    stopped = [str(res["checkpoint"]) for res in results.values() if res.get("interrupted")]
+    if stopped or stopped_here:
+        print(f"interrupted: rerun the same command to resume from {', '.join(stopped) or 'the start'}")
+        return exit_code()
 
     # 3. evaluation
     print(f"[3/3] evaluating at drop rates {rates}, {base.eval_episodes} episodes each")
@@ -126,6 +143,55 @@ def _stages(args, base, out: Path, rates, progress: bool, t0: float) -> int:
     print(format_matrix(sweeps))
     print(f"plot: {png}\ntotal {time.perf_counter() - t0:.0f} s")
     return 0
+
+
+def _train_one(cfg, run_dir, resume: bool) -> dict:
+    """One training in a worker process: one torch thread, no progress bar (two bars would
+    interleave), the result's paths as strings."""
+    from .devices import set_num_threads
+    from .trainers.recipe import train_run
+
+    set_num_threads(cfg.num_threads)
+    t0 = time.perf_counter()
+    res = train_run(cfg, run_dir, resume=resume, progress=False)
+    out = {k: (str(v) if isinstance(v, Path) else v) for k, v in res.items()}
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+def _train_side_by_side(todo: list, jobs: int) -> tuple:
+    """The trainings of ``todo`` in ``jobs`` worker processes (spawned: nothing of this process's
+    torch state is inherited): ``(method -> train_run's result, whether a stop came)``. Ctrl-C /
+    SIGTERM here is forwarded to the workers, whose trainings save their checkpoints after the
+    step under way, as in this process."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from .interrupt import pool_initializer, run_task, stop_workers
+
+    print(f"      {len(todo)} trainings side by side, one process and one torch thread each "
+          "(--jobs 1: one after the other)", flush=True)
+    results = {}
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=pool_initializer) as pool:
+        futures = {pool.submit(run_task, _train_one, cfg, run_dir, resume): method
+                   for method, cfg, run_dir, resume in todo}
+        try:
+            for future in futures:
+                method = futures[future]
+                results[method] = res = future.result()
+                if not res.get("interrupted"):
+                    print(f"      {method} trained in {res['seconds']:.0f} s: {res['final']}", flush=True)
+        except KeyboardInterrupt:
+            stop_workers(pool)  # forward the stop, wait for the workers' checkpoints
+            for future, method in futures.items():
+                if method not in results and future.done() and not future.cancelled():
+                    try:
+                        results[method] = future.result()
+                    except BaseException:  # noqa: BLE001 - stopped before it saved anything
+                        pass
+            return results, True
+    return results, False
 
 
 def main(argv=None) -> int:
