@@ -116,7 +116,12 @@ def machine() -> dict:
         model = next((ln.split(":", 1)[1].strip() for ln in out.splitlines() if ln.startswith("Model name")), "")
     except OSError:
         pass
-    return {"cpu": model or platform.processor(), "torch": torch.__version__, "python": platform.python_version()}
+    from torchrl_defog.devices import cpu_flags
+
+    # the ISA too: two CPUs of one model name (AMD EPYC with and without AVX-512) round differently
+    isa = " ".join(f for f in ("avx2", "fma", "avx512f", "avx512_bf16", "amx_bf16") if f in cpu_flags())
+    return {"cpu": model or platform.processor(), "isa": isa, "torch": torch.__version__,
+            "python": platform.python_version()}
 
 
 def compare(ref: dict, new: dict, added: list = None) -> list:
