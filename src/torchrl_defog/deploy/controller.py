@@ -36,7 +36,7 @@ class DeFogStep(nn.Module):
     """One control step of a DeFog policy as a pure function of explicit state tensors.
 
     ``forward(observation, delivered, age, reward, start, target_return, frame_return, *state)
-    -> (action, *new_state)`` for ``N`` robots (``state``: the tensors of :attr:`state_names`):
+    -> (action, *new_state)`` for ``N`` robots (``state``: the tensors of ``step.state_names``):
 
     - ``observation`` (float ``[N, obs_dim]``): the newest frame that arrived (ignored where not
       ``delivered``); ``delivered`` (bool ``[N]``); ``age`` (int64 ``[N]``): how many steps old

@@ -34,7 +34,7 @@ class PredictedFrameTransform(Transform):
     transform that normalises or stacks the observation (``ObservationNorm``,
     ``UnsqueezeTransform``, ``CatFrames``): the model works on the raw frames, and the derived
     entries must be built from the filled ones. Any other place raises
-    :class:`~torchrl_defog.envs.FrameDropPlacementError` when the chain is attached (or at the
+    ``FrameDropPlacementError`` (a ``ValueError``) when the chain is attached (or at the
     first reset). Its estimate lives in the env's state spec (``"_predicted_frame_estimate"``),
     so batched and partially reset envs keep one per sub-env.
 
