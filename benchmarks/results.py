@@ -433,15 +433,17 @@ def _seeds(agg, setting, agent) -> int:
     return max((r["seeds"] for r in agg if r["env"] == setting and r["agent"] == agent), default=0)
 
 
-def default_verdict(agg, settings, agent=None, label="the schedule", min_seeds=3):
+def default_verdict(agg, settings, agent=None, label="the schedule", min_seeds=3, versus="the constant rate",
+                    becomes="becomes the base presets' default", stays="the constant rate stays the default",
+                    base=("DeFog (constant)", "constant")):
     """The rule for a train-time process becoming the presets' default (``agent``, default the
     0-to-rate schedule): does it beat the constant rate on the mean over test rates on at least 6
     of 9 settings without losing claim 1 where the constant rate has it? Returns (lines of the
     section, decision True / False / None while settings or seeds, fewer than ``min_seeds`` per
     agent, are missing)."""
     agent = agent or SCHEDULE
-    lines = [f"| setting | DeFog (constant) mean | {label} mean | {label} better | claim 1 constant | "
-             f"claim 1 {label} | seeds (constant / {label}) |",
+    lines = [f"| setting | {base[0]} mean | {label} mean | {label} better | claim 1 {base[1]} | "
+             f"claim 1 {label} | seeds ({base[1]} / {label}) |",
              "|---|---|---|---|---|---|---|"]
     wins, lost, complete, thin = 0, [], 0, 0
     cell = lambda ok: "PASS" if ok else "FAIL" if ok is not None else "n/a"  # noqa: E731
@@ -459,13 +461,13 @@ def default_verdict(agg, settings, agent=None, label="the schedule", min_seeds=3
         lines.append(f"| {s} | {a:.1f} | {b:.1f} | {'yes' if b > a else 'no'} | {cell(c_const)} | {cell(c_new)} | "
                      f"{n_const} / {n_new} |")
     decision = None if complete < len(settings) or thin else (wins >= 6 and not lost)
-    verdict = (f"{label[:1].upper() + label[1:]} beats the constant rate on {wins} of {complete} settings with both "
+    verdict = (f"{label[:1].upper() + label[1:]} beats {versus} on {wins} of {complete} settings with both "
                f"agents" + (f" and loses claim 1 on {', '.join(lost)}" if lost else ", losing claim 1 nowhere")
                + ". Rule: at least 6 of 9 and no claim 1 lost. ")
     verdict += (f"Not decided yet: {len(settings) - complete} of {len(settings)} settings missing, "
                 f"{thin} with fewer than {min_seeds} seeds." if decision is None
-                else f"Decision: {label} becomes the base presets' default." if decision
-                else "Decision: the constant rate stays the default.")
+                else f"Decision: {label} {becomes}." if decision
+                else f"Decision: {stays}.")
     return lines + ["", verdict], decision
 
 
