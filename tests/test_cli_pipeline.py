@@ -97,3 +97,27 @@ def test_atari_through_the_cli(tmp_path, capsys):
     assert main(["eval", str(tmp_path / "run" / "final.pt"), "--env", "hopper", "--out",
                  str(tmp_path / "e2"), "--no-progress"]) == 2
     assert "cannot act" in capsys.readouterr().err
+
+
+def test_quickstart_with_the_predictor(tmp_path, capsys):
+    """--predictor: a dynamics model trained beside the two runs, DeFog and DT swept with lost
+    frames predicted; a rerun reuses the model."""
+    import json
+
+    from torchrl_defog.eval import DropRateSweep
+    from torchrl_defog.modules import DynamicsModel
+
+    args = ["quickstart", "--out", str(tmp_path / "qs"), "--preset", "tiny", "--data-steps", "1200",
+            "--drop-rates", "0,0.9", "--max-steps", "15", "--episodes", "2", "--no-progress", "--predictor",
+            "--predictor-steps", "50"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "training the dynamics model (50 steps)" in out and "3 trainings 2 at a time" in out
+    header = next(line for line in out.splitlines() if line.strip().startswith("drop"))
+    assert "DeFog + predictor" in header and "DT + predictor" in header
+    sweep = DropRateSweep.from_json(tmp_path / "qs" / "eval" / "DeFog + predictor.json")
+    assert sweep.fill is not None and "PredictedFrameTransform" in sweep.fill and "zero_span=True" in sweep.fill
+    assert DynamicsModel.from_checkpoint(tmp_path / "qs" / "dynamics" / "dynamics.pt").hidden == 256
+    assert json.loads((tmp_path / "qs" / "dynamics" / "dynamics.json").read_text())["config"]["steps"] == 50
+    assert main(args) == 0
+    assert "reusing the dynamics model" in capsys.readouterr().out

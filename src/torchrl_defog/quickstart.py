@@ -2,7 +2,9 @@
 
 1. regenerate the default dataset (Hopper medium) from the bundled behaviour policy;
 2. train DeFog (main stage + freeze-trunk) and a vanilla Decision Transformer, ``small`` preset;
-3. evaluate DeFog, DeFog without finetuning and DT across test drop rates 0.0 ... 0.9;
+3. evaluate DeFog, DeFog without finetuning and DT across test drop rates 0.0 ... 0.9 (with
+   ``--predictor`` also a dynamics model, trained beside them, and DeFog and DT with the lost
+   frames predicted: :class:`~torchrl_defog.envs.PredictedFrameTransform`);
 4. write the table (CSV/JSON) and the plot ``drop_curve.png``.
 
 The two trainings run side by side, one process each with one torch thread (``--jobs 2``, the
@@ -21,6 +23,9 @@ import argparse
 import sys
 import time
 from pathlib import Path
+
+#: the predictor's Adam steps in the quickstart (the `defog dynamics` default is 20000)
+PREDICTOR_STEPS = 10000
 
 HELP = "the main job: generate Hopper medium, train DeFog + DT (small preset), sweep drop rates, plot"
 
@@ -46,6 +51,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=field_docs()["num_threads"])
     p.add_argument("--jobs", type=int, default=2, metavar="N",
                    help="trainings run side by side, one process each (1: one after the other, in this process)")
+    p.add_argument("--predictor", action="store_true",
+                   help="also train a dynamics model (defog dynamics) and sweep DeFog and DT with lost frames "
+                        "predicted from the last delivered one through the actions sent since")
+    p.add_argument("--predictor-steps", type=int, default=PREDICTOR_STEPS, metavar="N",
+                   help="with --predictor: the dynamics model's Adam steps")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -59,6 +69,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         if args.jobs < 1:
             raise ValueError(f"--jobs must be >= 1, got {args.jobs}")
+        if args.predictor_steps < 1:
+            raise ValueError(f"--predictor-steps must be >= 1, got {args.predictor_steps}")
         rates = parse_rates(args.drop_rates)
         overrides = {"seed": args.seed, "dataset_root": str(out / "data")}
         if args.steps is not None:
@@ -114,17 +126,24 @@ def _stages(args, base, out: Path, rates, progress: bool, t0: float) -> int:
             continue
         resume = (run_dir / "checkpoint.pt").exists()
         stages = METHODS.get(method).stages(cfg)
-        todo.append((method, cfg, run_dir, resume))
+        todo.append((method, _train_one, (cfg, run_dir, resume)))
         print(f"[2/3] training {method} ({' + '.join(f'{s.steps(cfg)} {s.name}' for s in stages)} steps)"
               + (" (resuming)" if resume else ""))
+    predictor = out / "dynamics" / "dynamics.pt" if args.predictor else None
+    if predictor is not None and predictor.exists():
+        print(f"[2/3] reusing the dynamics model: {predictor}")
+    elif predictor is not None:
+        resume = (predictor.parent / "dynamics_checkpoint.pt").exists()
+        todo.append(("dynamics", _train_predictor, (base, predictor.parent, args.seed, args.predictor_steps)))
+        print(f"[2/3] training the dynamics model ({args.predictor_steps} steps)" + (" (resuming)" if resume else ""))
     stopped_here = False
     if len(todo) > 1 and args.jobs > 1:
         results, stopped_here = _train_side_by_side(todo, min(args.jobs, len(todo)))
     else:
         results = {}
-        for method, cfg, run_dir, resume in todo:
-            results[method] = train_run(cfg, run_dir, resume=resume, progress=progress)
-            if results[method].get("interrupted"):
+        for name, fn, fn_args in todo:
+            results[name] = fn(*fn_args, progress=progress)
+            if results[name].get("interrupted"):
                 break
     stopped = [str(res["checkpoint"]) for res in results.values() if res.get("interrupted")]
     if stopped or stopped_here:
@@ -139,24 +158,58 @@ def _stages(args, base, out: Path, rates, progress: bool, t0: float) -> int:
         specs, drop_rates=rates, episodes=base.eval_episodes, max_steps=args.max_steps,
         seed=args.seed, target_return=None, out=out / "eval", progress=progress,
     )
+    if predictor is not None:  # the same checkpoints, lost frames predicted (DeFog sees them with span 0)
+        from .eval.plot import plot_drop_curves
+
+        more, _ = evaluate_checkpoints(
+            [f"DeFog + predictor={runs['defog'] / 'final.pt'}", f"DT + predictor={runs['dt'] / 'final.pt'}"],
+            drop_rates=rates, episodes=base.eval_episodes, max_steps=args.max_steps, seed=args.seed,
+            target_return=None, out=out / "eval", progress=progress, predictor=predictor, zero_span=True,
+        )
+        sweeps = sweeps + more
+        png = plot_drop_curves([r for sw in sweeps for r in sw.summary()], out / "eval" / "drop_curve.png")
     print("return (normalised score) per test drop rate:")
     print(format_matrix(sweeps))
     print(f"plot: {png}\ntotal {time.perf_counter() - t0:.0f} s")
     return 0
 
 
-def _train_one(cfg, run_dir, resume: bool) -> dict:
-    """One training in a worker process: one torch thread, no progress bar (two bars would
-    interleave), the result's paths as strings."""
+def _train_one(cfg, run_dir, resume: bool, progress: bool = False) -> dict:
+    """One training (in this process or a worker: one torch thread; a worker shows no progress
+    bar, two would interleave), the result's paths as strings."""
     from .devices import set_num_threads
     from .trainers.recipe import train_run
 
     set_num_threads(cfg.num_threads)
     t0 = time.perf_counter()
-    res = train_run(cfg, run_dir, resume=resume, progress=False)
+    res = train_run(cfg, run_dir, resume=resume, progress=progress)
     out = {k: (str(v) if isinstance(v, Path) else v) for k, v in res.items()}
     out["seconds"] = time.perf_counter() - t0
     return out
+
+
+def _train_predictor(base, out_dir: Path, seed: int, steps: int, progress: bool = False) -> dict:
+    """The dynamics model of the quickstart's dataset (``defog dynamics``'s recipe, ``steps``
+    Adam steps): resumable from ``dynamics_checkpoint.pt``, saved weights-only with its
+    open-loop report."""
+    import json
+
+    from .data import load_dataset
+    from .datasets import dataset_id_for
+    from .devices import set_num_threads
+    from .io import atomic_write_text
+    from .trainers.dynamics import DynamicsConfig, train_dynamics
+
+    set_num_threads(base.num_threads)
+    t0 = time.perf_counter()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    data = load_dataset(dataset_id_for(base.env, base.level), root=base.dataset_root)
+    model, report = train_dynamics(data, DynamicsConfig(steps=steps, seed=seed), progress=progress,
+                                   checkpoint=out_dir / "dynamics_checkpoint.pt")
+    model.save(out_dir / "dynamics.pt", report=report)
+    atomic_write_text(out_dir / "dynamics.json", json.dumps(report, indent=1))
+    return {"final": str(out_dir / "dynamics.pt"), "seconds": time.perf_counter() - t0}
 
 
 def _train_side_by_side(todo: list, jobs: int) -> tuple:
@@ -169,13 +222,13 @@ def _train_side_by_side(todo: list, jobs: int) -> tuple:
 
     from .interrupt import pool_initializer, run_task, stop_workers
 
-    print(f"      {len(todo)} trainings side by side, one process and one torch thread each "
+    together = "side by side" if jobs == len(todo) else f"{jobs} at a time"
+    print(f"      {len(todo)} trainings {together}, one process and one torch thread each "
           "(--jobs 1: one after the other)", flush=True)
     results = {}
     with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
                              initializer=pool_initializer) as pool:
-        futures = {pool.submit(run_task, _train_one, cfg, run_dir, resume): method
-                   for method, cfg, run_dir, resume in todo}
+        futures = {pool.submit(run_task, fn, *fn_args): name for name, fn, fn_args in todo}
         try:
             for future in futures:
                 method = futures[future]
