@@ -221,7 +221,8 @@ def main(argv=None) -> int:
                 print(run_setting(setting, seed, out, grid_out, args.episodes, args.max_steps), flush=True)
     from predicted_report import write_report  # noqa: E402  (benchmarks/predicted_report.py)
 
-    print(f"wrote {write_report(out, grid_out)}")
+    # the results page's summary follows the tree the page describes, not a scratch one
+    print(f"wrote {write_report(out, grid_out, results_page=Path('RESULTS.md') if out == TREE else None)}")
     return 0
 
 

@@ -175,7 +175,35 @@ def same_as_grid(rows, grid_out: Path) -> list:
                "row agree at drop 0)." if differ else "")]
 
 
-def write_report(out: Path, grid_out: Path = Path("results/base")) -> Path:
+START, END = "<!-- predicted-frames: start (benchmarks/predicted.py --report writes it) -->", "<!-- predicted-frames: end -->"
+
+
+def update_results_page(page: Path, out: Path, common, table, verdict: str, settings) -> None:
+    """The results page's predicted-frame summary, between its two markers, from the report."""
+    text = page.read_text()
+    if START not in text or END not in text:
+        return
+    rel = Path(out).as_posix()
+    seeds = sorted({int(p.name[4:]) for p in Path(out).glob("*/seed*") if p.name[4:].isdigit()})
+    block = [
+        START,
+        "",
+        f"Settings with runs (seeds {', '.join(map(str, seeds))}): {', '.join(settings)}; the table averages the "
+        f"{len(common)} that every agent",
+        f"has ({', '.join(common)}). The whole report, its figure and how it was produced:",
+        f"[{rel}/RESULTS.md]({rel}/RESULTS.md).",
+        "",
+        *table,
+        "",
+        verdict,
+        "",
+        END,
+    ]
+    head, rest = text.split(START, 1)
+    page.write_text(head + "\n".join(block) + rest.split(END, 1)[1])
+
+
+def write_report(out: Path, grid_out: Path = Path("results/base"), results_page=None) -> Path:
     from torchrl_defog.eval import aggregate_seeds, plot_drop_grid
 
     out = Path(out)
@@ -265,6 +293,9 @@ def write_report(out: Path, grid_out: Path = Path("results/base")) -> Path:
         "",
     ]
     (out / "RESULTS.md").write_text("\n".join(lines))
+    page = Path(results_page) if results_page is not None else None
+    if page is not None and page.is_file():
+        update_results_page(page, out, common, summary_table(agg, agg_b, common, agents), verdict[-1], settings)
     (out / "summary.json").write_text(json.dumps({"bernoulli": agg, "bursty": agg_b, "decision": decision,
                                                   "best": best}, indent=1))
     return out / "RESULTS.md"

@@ -62,7 +62,9 @@ def test_the_report_rebuilds_from_the_sweeps_and_compares_agents_on_common_setti
     # a second setting where only the held-frame agents and one predicted agent have run
     _setting(out, "walker2d-medium", {"DT": lambda r: 60.0 - 60.0 * r, "DeFog": held,
                                       "DT + predictor": lambda r: 95.0})
-    path = report.write_report(out, tmp_path / "no_grid")
+    page = tmp_path / "PAGE.md"
+    page.write_text(f"# Results\n\nbefore\n\n{report.START}\nold text\n{report.END}\n\nafter\n")
+    path = report.write_report(out, tmp_path / "no_grid", results_page=page)
     text = path.read_text()
     # the scores table: the predicted agent keeps its score at 0.8 where the held frame loses it
     row = next(line for line in text.splitlines() if line.startswith("| hopper-medium | DeFog + predictor |"))
@@ -79,3 +81,8 @@ def test_the_report_rebuilds_from_the_sweeps_and_compares_agents_on_common_setti
     assert (out / "predicted_grid.png").stat().st_size > 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["best"] == "DeFog + predictor" and summary["decision"] is None
+    # the results page's summary, between its markers, from the same table
+    page_text = page.read_text()
+    assert "old text" not in page_text and page_text.startswith("# Results\n\nbefore\n\n")
+    assert page_text.rstrip().endswith("after") and "| DeFog + predictor | " in page_text
+    assert "Settings with runs (seeds 0): hopper-medium, walker2d-medium" in page_text
