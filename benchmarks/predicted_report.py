@@ -175,7 +175,8 @@ def same_as_grid(rows, grid_out: Path) -> list:
                "row agree at drop 0)." if differ else "")]
 
 
-START, END = "<!-- predicted-frames: start (benchmarks/predicted.py --report writes it) -->", "<!-- predicted-frames: end -->"
+START = "<!-- predicted-frames: start (benchmarks/predicted.py --report writes it) -->"
+END = "<!-- predicted-frames: end -->"
 
 
 def update_results_page(page: Path, out: Path, common, table, verdict: str, settings) -> None:

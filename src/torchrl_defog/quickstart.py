@@ -205,7 +205,9 @@ def _train_predictor(base, out_dir: Path, seed: int, steps: int, progress: bool 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     data = load_dataset(dataset_id_for(base.env, base.level), root=base.dataset_root)
-    model, report = train_dynamics(data, DynamicsConfig(steps=steps, seed=seed), progress=progress,
+    # one network, not the default five: the main job stays within its few minutes (five networks
+    # predict better, BENCHMARKS.md / RESULTS.md, for about five times the CPU)
+    model, report = train_dynamics(data, DynamicsConfig(steps=steps, ensemble_size=1, seed=seed), progress=progress,
                                    checkpoint=out_dir / "dynamics_checkpoint.pt")
     model.save(out_dir / "dynamics.pt", report=report)
     atomic_write_text(out_dir / "dynamics.json", json.dumps(report, indent=1))

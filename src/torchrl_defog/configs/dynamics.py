@@ -15,7 +15,7 @@ class DynamicsConfig:
     Examples:
         >>> from torchrl_defog.configs.dynamics import DynamicsConfig
         >>> DynamicsConfig(steps=500).ensemble_size
-        1
+        5
         >>> DynamicsConfig(holdout=1.5)
         Traceback (most recent call last):
         ...
@@ -26,8 +26,9 @@ class DynamicsConfig:
     """Units per hidden layer."""
     depth: int = 3
     """Hidden layers."""
-    ensemble_size: int = 1
-    """Networks in the ensemble (their spread is an output)."""
+    ensemble_size: int = 5
+    """Networks in the ensemble (their mean is the prediction, their spread an output); five
+    measured better than one (``benchmarks/predicted_ensemble.py``)."""
     predict_reward: bool = False
     """Also learn the reward (for a predicted return-to-go)."""
     steps: int = 20000
