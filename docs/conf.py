@@ -370,6 +370,7 @@ def _link_included_reports(app, relative_path, parent_docname, content):
     # RESULTS.md links the grid's full report by its path in the repository; on the site that
     # report is its own page
     content[0] = content[0].replace("](results/base/RESULTS.md", "](docs/results_report.md")
+    content[0] = content[0].replace("](results/base/predicted/RESULTS.md", "](docs/results_predicted.md")
     # the changelog (at the repository root) links the results page by its file there
     content[0] = content[0].replace("](RESULTS.md)", "](docs/results.md)")
     content[0] = content[0].replace("](CHANGELOG.md)", "](docs/changelog.md)")
