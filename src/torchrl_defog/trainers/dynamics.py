@@ -22,6 +22,7 @@ from tensordict import TensorDictBase
 from ..configs.dynamics import DynamicsConfig
 from ..data import TrajectoryIndex, make_transition_buffer
 from ..errors import CheckpointError
+from ..interrupt import raise_pending, stop_at_step_boundaries
 from ..io import load_checkpoint, save_checkpoint
 from ..modules.dynamics import DynamicsModel
 from ..objectives.dynamics import DynamicsLoss
@@ -152,26 +153,31 @@ def train_dynamics(data: TensorDictBase, config: Optional[DynamicsConfig] = None
     model.train()
     completed, current, before = done, done, None
     try:
-        for step in range(done + 1, cfg.steps + 1):
-            current = step
-            before = rb.sampler.state_dict() if checkpoint is not None else None  # this step's draw undone
-            losses = loss_fn(rb.sample())
-            loss = sum(losses.values())
-            optim.zero_grad(set_to_none=True)
-            loss.backward()
-            optim.step()
-            completed = step
-            if step % log_every == 0 or step == cfg.steps:
-                last = float(loss.detach())
-                with torch.no_grad():
-                    val = float(loss_fn(held_dev)["loss_dynamics"])
-                curve.append((step, val))
+        # Ctrl-C / SIGTERM wait for the end of the step under way (raised by raise_pending): a step
+        # is never half applied, so the saved stage resumes to the run never stopped (a second
+        # Ctrl-C raises at once: then the step in flight is redone)
+        with stop_at_step_boundaries():
+            for step in range(done + 1, cfg.steps + 1):
+                raise_pending()
+                current = step
+                before = rb.sampler.state_dict() if checkpoint is not None else None  # this step's draw undone
+                losses = loss_fn(rb.sample())
+                loss = sum(losses.values())
+                optim.zero_grad(set_to_none=True)
+                loss.backward()
+                optim.step()
+                completed = step
+                if step % log_every == 0 or step == cfg.steps:
+                    last = float(loss.detach())
+                    with torch.no_grad():
+                        val = float(loss_fn(held_dev)["loss_dynamics"])
+                    curve.append((step, val))
+                    if bar is not None:
+                        bar.set_postfix(loss=f"{last:.4f}", val=f"{val:.4f}")
                 if bar is not None:
-                    bar.set_postfix(loss=f"{last:.4f}", val=f"{val:.4f}")
-            if bar is not None:
-                bar.update(1)
-            if step % save_every == 0 and step < cfg.steps:
-                save(step, rb.sampler.state_dict())
+                    bar.update(1)
+                if step % save_every == 0 and step < cfg.steps:
+                    save(step, rb.sampler.state_dict())
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: keep the finished steps (the one in flight is redone)
         save(completed, before if completed < current else rb.sampler.state_dict())
         raise
