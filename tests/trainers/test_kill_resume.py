@@ -7,9 +7,10 @@ import subprocess
 import sys
 from pathlib import Path
 
-import torch
 
 from torchrl_defog.trainers import load_checkpoint
+
+from ._same_state import assert_same_state
 
 DRIVER = Path(__file__).with_name("_kill_driver.py")
 TOTAL = 30  # tiny preset: 20 main + 10 finetune steps
@@ -24,22 +25,6 @@ def _popen(mode, value, args, resume=False):
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
     cmd = [sys.executable, str(DRIVER), mode, str(value), "--", *args, *(["--resume"] if resume else [])]
     return subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-def _equal(a, b, where="") -> None:
-    assert type(a) is type(b), where
-    if isinstance(a, torch.Tensor):
-        assert a.dtype == b.dtype and a.shape == b.shape and torch.equal(a, b), where
-    elif isinstance(a, dict):
-        assert a.keys() == b.keys(), where
-        for k in a:
-            _equal(a[k], b[k], f"{where}[{k!r}]")
-    elif isinstance(a, (list, tuple)):
-        assert len(a) == len(b), where
-        for i, (x, y) in enumerate(zip(a, b)):
-            _equal(x, y, f"{where}[{i}]")
-    else:
-        assert a == b, where
 
 
 def _logs(out: Path) -> dict:
@@ -88,9 +73,9 @@ def test_sigkill_at_random_points_then_resume_is_bit_identical(tiny_dataset_root
     for name in ("final.pt", "main.pt", "checkpoint.pt"):
         a, b = load_checkpoint(ref_out / name), load_checkpoint(out / name)
         assert a["step"] == b["step"] == (20 if name == "main.pt" else TOTAL)
-        _equal(a["policy_state"], b["policy_state"], f"{name} policy")
+        assert_same_state(a["policy_state"], b["policy_state"], f"{name} policy")
         if name == "checkpoint.pt":
-            _equal(a["trainer"], b["trainer"], "trainer state")  # optimiser, sampler, RNG, hooks
+            assert_same_state(a["trainer"], b["trainer"], "trainer state")  # optimiser, sampler, RNG, hooks
     ref_logs, logs = _logs(ref_out), _logs(out)
     assert len(ref_logs) >= 5 and ref_logs.keys() == logs.keys()
     for k in ref_logs:

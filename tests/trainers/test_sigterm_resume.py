@@ -9,10 +9,11 @@ import os
 import signal
 
 import pytest
-import torch
 
 from torchrl_defog.cli import main as defog
 from torchrl_defog.trainers import OfflineTrainer, load_checkpoint, recipe
+
+from ._same_state import assert_same_state
 
 ONLINE = ["--online-steps", "4", "--online-updates-per-rollout", "2", "--eval-max-steps", "30",
           "--online-buffer-size", "5", "--online-frames-per-batch", "10"]
@@ -39,22 +40,6 @@ def _signal_mid_step(monkeypatch, at_step: int, sig=signal.SIGTERM):
 
     monkeypatch.setattr(recipe, "OfflineTrainer", Signalling)
     return fired
-
-
-def _equal(a, b, where=""):
-    assert type(a) is type(b), where
-    if isinstance(a, torch.Tensor):
-        assert a.dtype == b.dtype and a.shape == b.shape and torch.equal(a, b), where
-    elif isinstance(a, dict):
-        assert a.keys() == b.keys(), where
-        for k in a:
-            _equal(a[k], b[k], f"{where}[{k!r}]")
-    elif isinstance(a, (list, tuple)):
-        assert len(a) == len(b), where
-        for i, (x, y) in enumerate(zip(a, b)):
-            _equal(x, y, f"{where}[{i}]")
-    else:
-        assert a == b, where
 
 
 def _logs(out):
@@ -89,7 +74,7 @@ def test_signal_mid_step_then_resume_equals_a_straight_run(tiny_dataset_root, tm
     monkeypatch.setattr(recipe, "OfflineTrainer", OfflineTrainer)
     assert defog(_args(tiny_dataset_root, out, [*extra, "--resume"])) == 0
     for name in ("final.pt", "main.pt"):
-        _equal(load_checkpoint(ref / name)["policy_state"], load_checkpoint(out / name)["policy_state"], name)
-    _equal(load_checkpoint(ref / "checkpoint.pt")["trainer"], load_checkpoint(out / "checkpoint.pt")["trainer"],
+        assert_same_state(load_checkpoint(ref / name)["policy_state"], load_checkpoint(out / name)["policy_state"], name)
+    assert_same_state(load_checkpoint(ref / "checkpoint.pt")["trainer"], load_checkpoint(out / "checkpoint.pt")["trainer"],
            "trainer state")  # optimiser, sampler, RNG, hooks (the online buffer and its history)
     assert _logs(ref) == _logs(out)
