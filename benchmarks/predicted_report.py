@@ -28,12 +28,39 @@ def seed_dirs(out: Path) -> list:
     return sorted(p for p in Path(out).glob("*/seed*") if (p / "config.json").is_file())
 
 
+def _swept(sd: Path) -> set:
+    return {js.stem for js in (sd / "sweeps").glob("*.json")}
+
+
+def counted_seed_dirs(out: Path) -> tuple:
+    """The seed directories the tables read, and those left out as still running.
+
+    A seed counts once every agent of ``predicted.AGENTS`` is swept on it, so that the agents of a
+    setting are compared on the same seeds; a setting with no complete seed yet shows what it has.
+    Returns ``(counted, in_progress)``, ``in_progress`` as ``(seed_dir, swept, of)`` triples.
+    """
+    full = {grid.sweep_stem(a) for a in P.AGENTS}
+    by_setting: dict = {}
+    for sd in seed_dirs(out):
+        by_setting.setdefault(sd.parent.name, []).append(sd)
+    counted, in_progress = [], []
+    for dirs in by_setting.values():
+        complete = [sd for sd in dirs if full <= _swept(sd)]
+        if not complete:
+            counted += dirs
+            continue
+        counted += complete
+        in_progress += [(sd, len(_swept(sd) & full), len(full)) for sd in dirs if sd not in complete]
+    return sorted(counted), sorted(in_progress)
+
+
 def load_rows(out: Path) -> list:
-    """Per-seed summary rows of every sweep, ``env`` the setting, ``bursty`` for Markov conditions."""
+    """Per-seed summary rows of every counted sweep (:func:`counted_seed_dirs`), ``env`` the
+    setting, ``bursty`` for Markov conditions."""
     from torchrl_defog.eval import DropRateSweep
 
     rows = []
-    for sd in seed_dirs(out):
+    for sd in counted_seed_dirs(out)[0]:
         cfg = json.loads((sd / "config.json").read_text())
         for js in sorted((sd / "sweeps").glob("*.json")):
             for r in DropRateSweep.from_json(js).summary():
@@ -179,13 +206,20 @@ START = "<!-- predicted-frames: start (benchmarks/predicted.py --report writes i
 END = "<!-- predicted-frames: end -->"
 
 
+def running_line(running) -> str:
+    """One sentence naming the seeds still running, which the tables leave out."""
+    named = [f"{sd.parent.name} seed {sd.name[4:]} ({n} of {of} agents swept)" for sd, n, of in running]
+    return f"Still running, not counted yet: {', '.join(named)}."
+
+
 def update_results_page(page: Path, out: Path, common, table, verdict: str, settings) -> None:
     """The results page's predicted-frame summary, between its two markers, from the report."""
     text = page.read_text()
     if START not in text or END not in text:
         return
     rel = Path(out).as_posix()
-    seeds = sorted({int(p.name[4:]) for p in Path(out).glob("*/seed*") if p.name[4:].isdigit()})
+    counted, running = counted_seed_dirs(out)
+    seeds = sorted({int(sd.name[4:]) for sd in counted if sd.name[4:].isdigit()})
     block = [
         START,
         "",
@@ -193,6 +227,7 @@ def update_results_page(page: Path, out: Path, common, table, verdict: str, sett
         f"{len(common)} that every agent",
         f"has ({', '.join(common)}). The whole report, its figure and how it was produced:",
         f"[{rel}/RESULTS.md]({rel}/RESULTS.md).",
+        *([running_line(running)] if running else []),
         "",
         *table,
         "",
@@ -209,6 +244,7 @@ def write_report(out: Path, grid_out: Path = Path("results/base"), results_page=
 
     out = Path(out)
     rows = load_rows(out)
+    running = counted_seed_dirs(out)[1]
     if not rows:
         raise SystemExit(f"no sweeps under {out}: run python benchmarks/predicted.py first")
     agg = aggregate_seeds([r for r in rows if not r["bursty"]])
@@ -240,6 +276,7 @@ def write_report(out: Path, grid_out: Path = Path("results/base"), results_page=
         f"({', '.join(f'{k}={v}' for k, v in P.DYNAMICS.items())}) was fixed on the development settings",
         f"{', '.join(P.DEV_SETTINGS)}, named before any run; the other settings run it without retuning.",
         f"Settings with runs: {', '.join(settings)} (development: {', '.join(dev) or 'none'}).",
+        *([running_line(running)] if running else []),
         "",
         "Agents (what each sees on a lost frame): the held-frame agents (DT, DeFog, TD3+BC) the last delivered",
         "frame; `+ predictor` the same checkpoints with `PredictedFrameTransform` at test time, the frame",

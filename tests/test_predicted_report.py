@@ -40,10 +40,10 @@ def _sweep(path: Path, agent: str, score_at) -> None:
                   ref_min_score=0.0, ref_max_score=100.0, ref_source="builtin:hopper").to_json(path)
 
 
-def _setting(out: Path, setting: str, agents: dict) -> None:
-    sd = out / setting / "seed0"
+def _setting(out: Path, setting: str, agents: dict, seed: int = 0) -> None:
+    sd = out / setting / f"seed{seed}"
     (sd / "dyn").mkdir(parents=True)
-    (sd / "config.json").write_text(json.dumps({"setting": setting, "seed": 0}))
+    (sd / "config.json").write_text(json.dumps({"setting": setting, "seed": seed}))
     (sd / "timing.json").write_text(json.dumps({"cpu": "test CPU", "code": "src@test", "dyn_cpu_s": 80.0,
                                                 "defog_remade_cpu_s": 300.0, "sweep_cpu_s/DT": 20.0}))
     k = list(range(1, 21))
@@ -86,3 +86,25 @@ def test_the_report_rebuilds_from_the_sweeps_and_compares_agents_on_common_setti
     assert "old text" not in page_text and page_text.startswith("# Results\n\nbefore\n\n")
     assert page_text.rstrip().endswith("after") and "| DeFog + predictor | " in page_text
     assert "Settings with runs (seeds 0): hopper-medium, walker2d-medium" in page_text
+
+
+def test_a_seed_still_running_is_left_out_where_the_setting_has_a_complete_one(report, tmp_path):
+    """The agents of a setting are compared on the same seeds: a second seed that only DT has swept
+    so far must not move DT's mean away from the seeds the other agents have."""
+    import predicted
+
+    out = tmp_path / "predicted"
+    _setting(out, "hopper-medium", {a: (lambda r: 50.0) for a in predicted.AGENTS})
+    _setting(out, "hopper-medium", {"DT": lambda r: 10.0}, seed=1)
+    counted, running = report.counted_seed_dirs(out)
+    assert [sd.name for sd in counted] == ["seed0"]
+    assert [(sd.name, n, of) for sd, n, of in running] == [("seed1", 1, len(predicted.AGENTS))]
+    page = tmp_path / "PAGE.md"
+    page.write_text(f"# Results\n\n{report.START}\n{report.END}\n")
+    text = report.write_report(out, tmp_path / "no_grid", results_page=page).read_text()
+    row = next(line for line in text.splitlines() if line.startswith("| hopper-medium | DT |"))
+    cells = [c.strip() for c in row.split("|")]
+    assert cells[3] == "1" and cells[4] == "50.0", row  # one seed, seed 1's 10.0 not averaged in
+    line = "Still running, not counted yet: hopper-medium seed 1 (1 of 8 agents swept)."
+    assert line in text and line in page.read_text()
+    assert "Settings with runs (seeds 0):" in page.read_text()
