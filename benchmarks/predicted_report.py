@@ -125,11 +125,12 @@ def score_table(agg, agg_b, settings, agents) -> list:
 def summary_table(agg, agg_b, common, agents) -> list:
     """One row per agent over the settings every agent has runs on: the means over settings of
     its mean over test rates, its scores at 0, 0.8 and 0.9 and its bursty mean; on how many of
-    them it beats DeFog's mean over rates, and passes claim 2."""
+    them it beats DeFog's mean over rates, passes claim 2, and loses claim 1 where DeFog holds it
+    (the two conditions of the rule, for every agent)."""
     by = _by(agg)
     at = lambda s, a, d: by[(s, a, f"{d:g}")]["normalized_mean"] if (s, a, f"{d:g}") in by else None  # noqa: E731
     lines = [f"| agent (over {len(common)} settings) | mean 0-0.9 | drop 0 | drop 0.8 | drop 0.9 | bursty mean | "
-             "beats DeFog's mean | claim 2 |", "|---|---|---|---|---|---|---|---|"]
+             "beats DeFog's mean | claim 2 | claim 1 lost where DeFog holds it |", "|---|---|---|---|---|---|---|---|---|"]
     for a in agents:
         means = [grid._mean_over_rates(agg, s, a) for s in common]
         bursty = _mean([_mean([r["normalized_mean"] for r in agg_b if r["env"] == s and r["agent"] == a])
@@ -138,10 +139,12 @@ def summary_table(agg, agg_b, common, agents) -> list:
                     if m is not None and grid._mean_over_rates(agg, s, "DeFog") is not None
                     and m > grid._mean_over_rates(agg, s, "DeFog"))
         claim2 = sum(1 for s in common if grid.claims(agg, s, defog=a, main=a)[1][1])
+        lost = [s for s in common if grid.claims(agg, s, defog="DeFog", main="DeFog")[0][1]
+                and grid.claims(agg, s, defog=a, main=a)[0][1] is False]
         lines.append(f"| {a} | {_fmt(_mean(means))} | " + " | ".join(_fmt(_mean([at(s, a, d) for s in common]))
                                                               for d in (0.0, 0.8, 0.9))
                      + f" | {_fmt(bursty)} | {'-' if a == 'DeFog' else f'{beats} of {len(common)}'} | "
-                       f"{claim2} of {len(common)} |")
+                       f"{claim2} of {len(common)} | {'-' if a == 'DeFog' else ', '.join(lost) or 'none'} |")
     return lines
 
 

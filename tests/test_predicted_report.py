@@ -94,7 +94,9 @@ def test_a_seed_still_running_is_left_out_where_the_setting_has_a_complete_one(r
     import predicted
 
     out = tmp_path / "predicted"
-    _setting(out, "hopper-medium", {a: (lambda r: 50.0) for a in predicted.AGENTS})
+    scores = {a: (lambda r: 50.0) for a in predicted.AGENTS}
+    scores["DeFog, predicted fills"] = lambda r: 40.0  # below 90% of DT at drop 0: claim 1 lost
+    _setting(out, "hopper-medium", scores)
     _setting(out, "hopper-medium", {"DT": lambda r: 10.0}, seed=1)
     counted, running = report.counted_seed_dirs(out)
     assert [sd.name for sd in counted] == ["seed0"]
@@ -105,6 +107,11 @@ def test_a_seed_still_running_is_left_out_where_the_setting_has_a_complete_one(r
     row = next(line for line in text.splitlines() if line.startswith("| hopper-medium | DT |"))
     cells = [c.strip() for c in row.split("|")]
     assert cells[3] == "1" and cells[4] == "50.0", row  # one seed, seed 1's 10.0 not averaged in
+    # the rule's two conditions for every agent, in the summary table
+    short = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")] for line in text.splitlines()
+             if line.startswith("| ") and line.count("|") == 10}
+    assert short["DeFog, predicted fills"][-2] == "hopper-medium" and short["DeFog + predictor"][-2] == "none"
+    assert short["DeFog"][-2] == "-"
     line = "Still running, not counted yet: hopper-medium seed 1 (1 of 8 agents swept)."
     assert line in text and line in page.read_text()
     assert "Settings with runs (seeds 0):" in page.read_text()
