@@ -21,7 +21,9 @@ def test_readme_ten_line_example_runs(tmp_path, monkeypatch):
     assert len([line for line in block.splitlines() if line.strip()]) <= 10
     ns: dict = {}
     exec(compile(block, "README.md", "exec"), ns)  # noqa: S102 - the project's own README
-    spans = ns["env"].rollout(10)["drop_span"].squeeze(-1)
+    # random actions can end a Hopper episode within 10 steps: reset and go on, from a fixed seed
+    ns["env"].set_seed(0)
+    spans = ns["env"].rollout(10, break_when_any_done=False)["drop_span"].squeeze(-1)
     assert spans.shape == (10,) and spans[0] == 0
     batch = ns["rb"].sample()
     assert batch.batch_size == torch.Size([64, 20])
