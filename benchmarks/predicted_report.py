@@ -163,8 +163,10 @@ def claims_table(agg, settings, agents) -> list:
 def cost_table(out: Path, settings) -> list:
     lines = ["| setting | seeds | predictor | DeFog on predicted fills (train) | grid runs remade (DT + DeFog + "
              "TD3+BC) | one sweep, held frame / predicted (mean) |", "|---|---|---|---|---|---|"]
+    counted = counted_seed_dirs(out)[0]  # a seed still running has paid only part of its cost
     for s in settings:
-        ts = [json.loads(p.read_text()) for p in sorted(Path(out).glob(f"{s}/seed*/timing.json"))]
+        ts = [json.loads((sd / "timing.json").read_text()) for sd in counted
+              if sd.parent.name == s and (sd / "timing.json").is_file()]
         if not ts:
             continue
         remade = _mean([sum(t.get(f"{r}_remade_cpu_s", 0.0) for r in P.GRID_RUNS) for t in ts])

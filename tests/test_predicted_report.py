@@ -107,6 +107,7 @@ def test_a_seed_still_running_is_left_out_where_the_setting_has_a_complete_one(r
     row = next(line for line in text.splitlines() if line.startswith("| hopper-medium | DT |"))
     cells = [c.strip() for c in row.split("|")]
     assert cells[3] == "1" and cells[4] == "50.0", row  # one seed, seed 1's 10.0 not averaged in
+    assert "| hopper-medium | 1 | 80.0 |" in text  # the cost table reads the counted seed too
     # the rule's two conditions for every agent, in the summary table
     short = {line.split("|")[1].strip(): [c.strip() for c in line.split("|")] for line in text.splitlines()
              if line.startswith("| ") and line.count("|") == 10}
