@@ -45,22 +45,23 @@ def counted_seed_dirs(out: Path) -> tuple:
         by_setting.setdefault(sd.parent.name, []).append(sd)
     counted, in_progress = [], []
     for dirs in by_setting.values():
-        complete = [sd for sd in dirs if full <= _swept(sd)]
+        swept = {sd: _swept(sd) & full for sd in dirs}
+        complete = [sd for sd in dirs if swept[sd] == full]
         if not complete:
             counted += dirs
             continue
         counted += complete
-        in_progress += [(sd, len(_swept(sd) & full), len(full)) for sd in dirs if sd not in complete]
+        in_progress += [(sd, len(swept[sd]), len(full)) for sd in dirs if sd not in complete]
     return sorted(counted), sorted(in_progress)
 
 
-def load_rows(out: Path) -> list:
-    """Per-seed summary rows of every counted sweep (:func:`counted_seed_dirs`), ``env`` the
-    setting, ``bursty`` for Markov conditions."""
+def load_rows(counted) -> list:
+    """Per-seed summary rows of every sweep of the ``counted`` seed directories
+    (:func:`counted_seed_dirs`), ``env`` the setting, ``bursty`` for Markov conditions."""
     from torchrl_defog.eval import DropRateSweep
 
     rows = []
-    for sd in counted_seed_dirs(out)[0]:
+    for sd in counted:
         cfg = json.loads((sd / "config.json").read_text())
         for js in sorted((sd / "sweeps").glob("*.json")):
             for r in DropRateSweep.from_json(js).summary():
@@ -160,10 +161,11 @@ def claims_table(agg, settings, agents) -> list:
     return lines
 
 
-def cost_table(out: Path, settings) -> list:
+def cost_table(counted, settings) -> list:
+    """CPU seconds per setting over the ``counted`` seeds (a seed still running has paid only part
+    of its cost)."""
     lines = ["| setting | seeds | predictor | DeFog on predicted fills (train) | grid runs remade (DT + DeFog + "
              "TD3+BC) | one sweep, held frame / predicted (mean) |", "|---|---|---|---|---|---|"]
-    counted = counted_seed_dirs(out)[0]  # a seed still running has paid only part of its cost
     for s in settings:
         ts = [json.loads((sd / "timing.json").read_text()) for sd in counted
               if sd.parent.name == s and (sd / "timing.json").is_file()]
@@ -217,13 +219,12 @@ def running_line(running) -> str:
     return f"Still running, not counted yet: {', '.join(named)}."
 
 
-def update_results_page(page: Path, out: Path, common, table, verdict: str, settings) -> None:
+def update_results_page(page: Path, out: Path, common, table, verdict: str, settings, counted, running) -> None:
     """The results page's predicted-frame summary, between its two markers, from the report."""
     text = page.read_text()
     if START not in text or END not in text:
         return
     rel = Path(out).as_posix()
-    counted, running = counted_seed_dirs(out)
     seeds = sorted({int(sd.name[4:]) for sd in counted if sd.name[4:].isdigit()})
     block = [
         START,
@@ -248,8 +249,8 @@ def write_report(out: Path, grid_out: Path = Path("results/base"), results_page=
     from torchrl_defog.eval import aggregate_seeds, plot_drop_grid
 
     out = Path(out)
-    rows = load_rows(out)
-    running = counted_seed_dirs(out)[1]
+    counted, running = counted_seed_dirs(out)
+    rows = load_rows(counted)
     if not rows:
         raise SystemExit(f"no sweeps under {out}: run python benchmarks/predicted.py first")
     agg = aggregate_seeds([r for r in rows if not r["bursty"]])
@@ -330,7 +331,7 @@ def write_report(out: Path, grid_out: Path = Path("results/base"), results_page=
         "",
         "## Cost (CPU seconds per run, mean over seeds)",
         "",
-        *cost_table(out, settings),
+        *cost_table(counted, settings),
         "",
         *same_as_grid(rows, grid_out),
         "",
@@ -338,7 +339,8 @@ def write_report(out: Path, grid_out: Path = Path("results/base"), results_page=
     (out / "RESULTS.md").write_text("\n".join(lines))
     page = Path(results_page) if results_page is not None else None
     if page is not None and page.is_file():
-        update_results_page(page, out, common, summary_table(agg, agg_b, common, agents), verdict[-1], settings)
+        update_results_page(page, out, common, summary_table(agg, agg_b, common, agents), verdict[-1], settings,
+                            counted, running)
     (out / "summary.json").write_text(json.dumps({"bernoulli": agg, "bursty": agg_b, "decision": decision,
                                                   "best": best}, indent=1))
     return out / "RESULTS.md"
