@@ -121,3 +121,47 @@ def test_quickstart_with_the_predictor(tmp_path, capsys):
     assert json.loads((tmp_path / "qs" / "dynamics" / "dynamics.json").read_text())["config"]["steps"] == 50
     assert main(args) == 0
     assert "reusing the dynamics model" in capsys.readouterr().out
+
+
+def test_quickstart_on_predicted_fills(tmp_path, capsys):
+    """--fills predicted: the dynamics model first (beside DT), DeFog then trained on its fills in
+    its own directory and swept with the model filling the lost frames, spans kept; a rerun
+    reuses both."""
+    import json
+
+    from torchrl_defog.eval import DropRateSweep
+
+    out_dir = tmp_path / "qs"
+    args = ["quickstart", "--out", str(out_dir), "--preset", "tiny", "--data-steps", "1200",
+            "--drop-rates", "0,0.9", "--max-steps", "15", "--episodes", "2", "--no-progress", "--fills", "predicted",
+            "--predictor-steps", "50"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "training the dynamics model (50 steps)" in out and "3 trainings 2 at a time" in out
+    assert "dropped frames predicted) once the dynamics model is saved" in out
+    # DeFog starts only once the model is saved
+    assert out.index("dynamics trained in") < out.index("defog_predicted trained in")
+    header = next(line for line in out.splitlines() if line.strip().startswith("drop"))
+    assert "DeFog, predicted fills" in header and "DT" in header and "predictor" not in header
+    cfg = json.loads((out_dir / "defog_predicted" / "config.json").read_text())
+    assert cfg["predictor"] == str((out_dir / "dynamics" / "dynamics.pt").resolve())
+    assert not (out_dir / "defog").exists()
+    sweep = DropRateSweep.from_json(out_dir / "eval" / "DeFog, predicted fills.json")
+    assert "PredictedFrameTransform" in sweep.fill and "zero_span=False" in sweep.fill
+    assert DropRateSweep.from_json(out_dir / "eval" / "DT.json").fill is None
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "reusing the dynamics model" in out and "reusing trained defog_predicted" in out
+
+
+def test_quickstart_on_predicted_fills_one_after_the_other(tmp_path, capsys):
+    """--jobs 1: the model is trained before the DeFog run that reads it."""
+    args = ["quickstart", "--out", str(tmp_path / "qs"), "--preset", "tiny", "--data-steps", "1200",
+            "--drop-rates", "0", "--max-steps", "10", "--episodes", "1", "--no-progress", "--fills", "predicted",
+            "--predictor-steps", "20", "--jobs", "1", "--predictor"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert out.index("training the dynamics model") < out.index("training defog_predicted")
+    assert "once the dynamics model is saved" in out
+    header = next(line for line in out.splitlines() if line.strip().startswith("drop"))
+    assert "DeFog, predicted fills" in header and "DT + predictor" in header

@@ -149,3 +149,20 @@ def test_a_dataset_that_appears_during_the_write_is_kept(tmp_path, monkeypatch):
         generate_dataset("hopper", "random", steps=80, out=tmp_path / "root")
     assert load_dataset(final).numel() == 60  # the other one, whole
     assert [p.name for p in (tmp_path / "root").rglob(".*")] == []
+
+
+def test_the_input_errors_survive_pickling():
+    """A worker process's error reaches the parent as itself (a class whose ``__init__`` takes
+    two arguments would break the pool instead, hiding the message)."""
+    import pickle
+
+    from torchrl_defog import errors
+
+    for cls in (errors.InputError, errors.CheckpointError, errors.UnsafeCheckpointError,
+                errors.CheckpointWriteError, errors.DatasetError):
+        err = pickle.loads(pickle.dumps(cls("/runs/a/checkpoint.pt", "was saved with\n another config")))
+        assert type(err) is cls and str(err) == "/runs/a/checkpoint.pt: was saved with another config"
+        assert err.path == "/runs/a/checkpoint.pt" and err.problem == "was saved with another config"
+        assert str(pickle.loads(pickle.dumps(cls(None, "bad")))) == "bad"
+    lock = pickle.loads(pickle.dumps(LockedError("held by pid 1")))
+    assert type(lock) is LockedError and str(lock) == "held by pid 1"

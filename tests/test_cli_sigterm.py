@@ -174,3 +174,40 @@ def test_quickstart_sigterm_with_the_trainings_side_by_side_saves_both_and_the_r
     straight = recipe.train_run(cfg, tmp_path / "dt_ref", progress=False)
     assert _state_equal(load_checkpoint(straight["final"])["policy_state"],
                         load_checkpoint(out / "dt" / "final.pt")["policy_state"])
+
+
+def test_quickstart_sigterm_before_defog_on_predicted_fills_started_then_the_rerun_trains_it(tmp_path, capsys):
+    """``--fills predicted``: SIGTERM while the dynamics model and DT train side by side saves both;
+    DeFog, which waits for the model, never starts. A rerun with another model step count is
+    refused in one line naming the checkpoint (the other training saves and stops: no wait for
+    it); the same command resumes the two, then trains DeFog."""
+    out = tmp_path / "qs"
+    args = ["quickstart", "--out", str(out), "--preset", "tiny", "--data-steps", "1500", "--steps", "1500",
+            "--finetune-steps", "10", "--episodes", "1", "--drop-rates", "0,0.8", "--max-steps", "20",
+            "--no-progress", "--fills", "predicted", "--predictor-steps", "6000"]
+    proc = subprocess.Popen([sys.executable, "-m", "torchrl_defog.cli", *args], env=ENV, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    checkpoints = [out / "dt" / "checkpoint.pt", out / "dynamics" / "dynamics_checkpoint.pt"]
+    deadline = time.monotonic() + 180
+    while not all(c.exists() for c in checkpoints) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)  # both under way (the model saves every 2000 steps)
+    assert proc.poll() is None and not (out / "dynamics" / "dynamics.pt").exists()
+    proc.send_signal(signal.SIGTERM)
+    stdout, err = proc.communicate(timeout=180)
+    assert proc.returncode == 143, err[-3000:]
+    _clean(err)
+    assert "interrupted: rerun the same command" in stdout
+    assert not (out / "defog_predicted").exists(), "DeFog started before its dynamics model was saved"
+    assert not (out / "dt" / "final.pt").exists() and not (out / "dynamics" / "dynamics.pt").exists()
+    dt_step = load_checkpoint(checkpoints[0])["trainer"]["step"]
+
+    t0 = time.monotonic()
+    assert defog([a if a != "6000" else "7000" for a in args]) == 2
+    msg = capsys.readouterr().err
+    assert "dynamics_checkpoint.pt" in msg and "another config" in msg and "steps" in msg, msg
+    assert time.monotonic() - t0 < 60, "the error waited for the other training to finish"
+    assert not (out / "dt" / "final.pt").exists() and load_checkpoint(checkpoints[0])["trainer"]["step"] >= dt_step
+
+    assert defog(args) == 0
+    assert (out / "dynamics" / "dynamics.pt").exists() and (out / "defog_predicted" / "final.pt").exists()
+    assert (out / "eval" / "DeFog, predicted fills.json").exists()

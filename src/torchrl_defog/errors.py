@@ -22,6 +22,9 @@ class InputError(ValueError):
         self.problem = _one_line(problem)
         super().__init__(self.problem if path is None else f"{self.path}: {self.problem}")
 
+    def __reduce__(self):  # pickled with its two arguments (a worker process's error reaches the parent intact)
+        return self.__class__, (self.path, self.problem)
+
 
 class CheckpointError(InputError):
     """A checkpoint that cannot be loaded: missing pieces, corrupted, foreign, too new, or holding

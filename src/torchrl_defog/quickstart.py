@@ -7,6 +7,11 @@
    frames predicted: :class:`~torchrl_defog.envs.PredictedFrameTransform`);
 4. write the table (CSV/JSON) and the plot ``drop_curve.png``.
 
+``--fills predicted`` trains DeFog on predicted fills instead (``RunConfig.predictor``: the
+dropped frames of its training windows are a dynamics model's rollouts through the dataset's
+actions) and evaluates it with the same model filling the lost frames, spans kept: the model is
+trained first, beside DT, and DeFog starts when it is saved.
+
 The two trainings run side by side, one process each with one torch thread (``--jobs 2``, the
 default): on 2 cores that is the fastest way on a quiet machine and the one that does not stall on
 a busy one (``BENCHMARKS.md``, "Threads"). ``--jobs 1`` trains them one after the other in this
@@ -26,6 +31,9 @@ from pathlib import Path
 
 #: the predictor's Adam steps in the quickstart (the `defog dynamics` default is 20000)
 PREDICTOR_STEPS = 10000
+
+#: ``--fills``: what DeFog's dropped training frames hold
+FILLS = ("held", "predicted")
 
 HELP = "the main job: generate Hopper medium, train DeFog + DT (small preset), sweep drop rates, plot"
 
@@ -54,8 +62,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--predictor", action="store_true",
                    help="also train a dynamics model (defog dynamics) and sweep DeFog and DT with lost frames "
                         "predicted from the last delivered one through the actions sent since")
+    p.add_argument("--fills", choices=FILLS, default="held",
+                   help="what DeFog's dropped training frames hold: 'held' the last delivered frame (the paper), "
+                        "'predicted' a dynamics model's rollout through the dataset's actions (the model is "
+                        "trained first; DeFog is then tested with it filling the lost frames, spans kept)")
     p.add_argument("--predictor-steps", type=int, default=PREDICTOR_STEPS, metavar="N",
-                   help="with --predictor: the dynamics model's Adam steps")
+                   help="with --predictor or --fills predicted: the dynamics model's Adam steps")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -117,31 +129,37 @@ def _stages(args, base, out: Path, rates, progress: bool, t0: float) -> int:
     # 2. training
     from .trainers.algorithms import for_method
 
+    predicted_fills = args.fills == "predicted"
+    predictor = out / "dynamics" / "dynamics.pt" if args.predictor or predicted_fills else None
     runs, todo = {}, []
-    for method in ("defog", "dt"):
-        cfg, _ = for_method(base, method)  # DT does not read --finetune-steps: the preset's value stays
-        run_dir = runs[method] = out / method
-        if (run_dir / "final.pt").exists():
-            print(f"[2/3] reusing trained {method}: {run_dir / 'final.pt'}")
-            continue
-        resume = (run_dir / "checkpoint.pt").exists()
-        stages = METHODS.get(method).stages(cfg)
-        todo.append((method, _train_one, (cfg, run_dir, resume)))
-        print(f"[2/3] training {method} ({' + '.join(f'{s.steps(cfg)} {s.name}' for s in stages)} steps)"
-              + (" (resuming)" if resume else ""))
-    predictor = out / "dynamics" / "dynamics.pt" if args.predictor else None
     if predictor is not None and predictor.exists():
         print(f"[2/3] reusing the dynamics model: {predictor}")
     elif predictor is not None:
         resume = (predictor.parent / "dynamics_checkpoint.pt").exists()
-        todo.append(("dynamics", _train_predictor, (base, predictor.parent, args.seed, args.predictor_steps)))
+        # (DeFog on predicted fills waits for it: first in the list, so one after the other trains it first)
+        todo.append(("dynamics", _train_predictor, (base, predictor.parent, args.seed, args.predictor_steps), None))
         print(f"[2/3] training the dynamics model ({args.predictor_steps} steps)" + (" (resuming)" if resume else ""))
+    for method in ("defog", "dt"):
+        cfg, _ = for_method(base, method)  # DT does not read --finetune-steps: the preset's value stays
+        name, after = method, None
+        if method == "defog" and predicted_fills:  # its own directory: a held-frame run there is another agent
+            cfg, name, after = cfg.replace(predictor=str(predictor.resolve())), "defog_predicted", "dynamics"
+        run_dir = runs[method] = out / name
+        if (run_dir / "final.pt").exists():
+            print(f"[2/3] reusing trained {name}: {run_dir / 'final.pt'}")
+            continue
+        resume = (run_dir / "checkpoint.pt").exists()
+        stages = METHODS.get(method).stages(cfg)
+        todo.append((name, _train_one, (cfg, run_dir, resume), after if any(t[0] == after for t in todo) else None))
+        print(f"[2/3] training {name} ({' + '.join(f'{s.steps(cfg)} {s.name}' for s in stages)} steps"
+              + (", dropped frames predicted" if name == "defog_predicted" else "") + ")"
+              + (" (resuming)" if resume else "") + (" once the dynamics model is saved" if todo[-1][3] else ""))
     stopped_here = False
     if len(todo) > 1 and args.jobs > 1:
         results, stopped_here = _train_side_by_side(todo, min(args.jobs, len(todo)))
     else:
         results = {}
-        for name, fn, fn_args in todo:
+        for name, fn, fn_args, _ in todo:  # listed with each training after the one it waits for
             results[name] = fn(*fn_args, progress=progress)
             if results[name].get("interrupted"):
                 break
@@ -152,21 +170,30 @@ def _stages(args, base, out: Path, rates, progress: bool, t0: float) -> int:
 
     # 3. evaluation
     print(f"[3/3] evaluating at drop rates {rates}, {base.eval_episodes} episodes each")
-    specs = [f"DeFog={runs['defog'] / 'final.pt'}", f"DeFog (no finetune)={runs['defog'] / 'main.pt'}",
-             f"DT={runs['dt'] / 'final.pt'}"]
-    sweeps, png = evaluate_checkpoints(
-        specs, drop_rates=rates, episodes=base.eval_episodes, max_steps=args.max_steps,
-        seed=args.seed, target_return=None, out=out / "eval", progress=progress,
-    )
-    if predictor is not None:  # the same checkpoints, lost frames predicted (DeFog sees them with span 0)
+    defog = runs["defog"]
+    # one call per way of filling a lost frame: (specs, predictor, zero_span)
+    if predicted_fills:  # DeFog trained on predicted fills is tested with them, spans kept (as trained)
+        calls = [([f"DeFog, predicted fills={defog / 'final.pt'}",
+                   f"DeFog, predicted fills (no finetune)={defog / 'main.pt'}"], predictor, False),
+                 ([f"DT={runs['dt'] / 'final.pt'}"], None, False)]
+        if args.predictor:
+            calls.append(([f"DT + predictor={runs['dt'] / 'final.pt'}"], predictor, True))
+    else:
+        calls = [([f"DeFog={defog / 'final.pt'}", f"DeFog (no finetune)={defog / 'main.pt'}",
+                   f"DT={runs['dt'] / 'final.pt'}"], None, False)]
+        if args.predictor:  # the same checkpoints, lost frames predicted (DeFog sees them with span 0)
+            calls.append(([f"DeFog + predictor={defog / 'final.pt'}", f"DT + predictor={runs['dt'] / 'final.pt'}"],
+                          predictor, True))
+    sweeps = []
+    for specs, fill, zero_span in calls:
+        more, png = evaluate_checkpoints(
+            specs, drop_rates=rates, episodes=base.eval_episodes, max_steps=args.max_steps, seed=args.seed,
+            target_return=None, out=out / "eval", progress=progress, predictor=fill, zero_span=zero_span,
+        )
+        sweeps += more
+    if len(calls) > 1:  # one plot of every agent
         from .eval.plot import plot_drop_curves
 
-        more, _ = evaluate_checkpoints(
-            [f"DeFog + predictor={runs['defog'] / 'final.pt'}", f"DT + predictor={runs['dt'] / 'final.pt'}"],
-            drop_rates=rates, episodes=base.eval_episodes, max_steps=args.max_steps, seed=args.seed,
-            target_return=None, out=out / "eval", progress=progress, predictor=predictor, zero_span=True,
-        )
-        sweeps = sweeps + more
         png = plot_drop_curves([r for sw in sweeps for r in sw.summary()], out / "eval" / "drop_curve.png")
     print("return (normalised score) per test drop rate:")
     print(format_matrix(sweeps))
@@ -215,28 +242,39 @@ def _train_predictor(base, out_dir: Path, seed: int, steps: int, progress: bool 
 
 
 def _train_side_by_side(todo: list, jobs: int) -> tuple:
-    """The trainings of ``todo`` in ``jobs`` worker processes (spawned: nothing of this process's
-    torch state is inherited): ``(method -> train_run's result, whether a stop came)``. Ctrl-C /
-    SIGTERM here is forwarded to the workers, whose trainings save their checkpoints after the
-    step under way, as in this process."""
+    """The trainings of ``todo`` (``(name, fn, args, after)``: ``after`` the name of a training it
+    waits for, or None) in ``jobs`` worker processes (spawned: nothing of this process's torch
+    state is inherited): ``(name -> the training's result, whether a stop came)``. A training
+    that waits starts when the one it waits for has finished, in the worker that frees first;
+    if that one was stopped, it does not start. Ctrl-C / SIGTERM here is forwarded to the
+    workers, whose trainings save their checkpoints after the step under way, as in this process."""
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     from .interrupt import pool_initializer, run_task, stop_workers
 
     together = "side by side" if jobs == len(todo) else f"{jobs} at a time"
     print(f"      {len(todo)} trainings {together}, one process and one torch thread each "
           "(--jobs 1: one after the other)", flush=True)
-    results = {}
+    results, waiting = {}, [t for t in todo if t[3] is not None]
     with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
                              initializer=pool_initializer) as pool:
-        futures = {pool.submit(run_task, fn, *fn_args): name for name, fn, fn_args in todo}
+        futures = {pool.submit(run_task, fn, *fn_args): name for name, fn, fn_args, after in todo if after is None}
         try:
-            for future in futures:
-                method = futures[future]
-                results[method] = res = future.result()
-                if not res.get("interrupted"):
+            pending = set(futures)
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for future in done:
+                    method = futures[future]
+                    results[method] = res = future.result()
+                    if res.get("interrupted"):
+                        continue
                     print(f"      {method} trained in {res['seconds']:.0f} s: {res['final']}", flush=True)
+                    for task in [t for t in waiting if t[3] == method]:
+                        waiting.remove(task)
+                        started = pool.submit(run_task, task[1], *task[2])
+                        futures[started] = task[0]
+                        pending.add(started)
         except KeyboardInterrupt:
             stop_workers(pool)  # forward the stop, wait for the workers' checkpoints
             for future, method in futures.items():
@@ -246,6 +284,9 @@ def _train_side_by_side(todo: list, jobs: int) -> tuple:
                     except BaseException:  # noqa: BLE001 - stopped before it saved anything
                         pass
             return results, True
+        except Exception:  # a training failed (a bad checkpoint, a busy run): the others save and stop, then the error
+            stop_workers(pool)
+            raise
     return results, False
 
 
