@@ -154,8 +154,20 @@ def test_quickstart_on_predicted_fills(tmp_path, capsys):
     assert "reusing the dynamics model" in out and "reusing trained defog_predicted" in out
 
 
-def test_quickstart_on_predicted_fills_one_after_the_other(tmp_path, capsys):
-    """--jobs 1: the model is trained before the DeFog run that reads it."""
+def test_quickstart_on_predicted_fills_one_after_the_other(tmp_path, capsys, monkeypatch):
+    """--jobs 1: the model is trained before the DeFog run that reads it; the two evaluation calls
+    (held and predicted frames) give one figure of every agent, drawn once."""
+    from torchrl_defog.eval import plot as plot_module
+
+    drawn = []
+    draw = plot_module.plot_drop_curves
+
+    def counting(rows, path, **kw):
+        rows = list(rows)
+        drawn.append(sorted({r["agent"] for r in rows}))
+        return draw(rows, path, **kw)
+
+    monkeypatch.setattr(plot_module, "plot_drop_curves", counting)
     args = ["quickstart", "--out", str(tmp_path / "qs"), "--preset", "tiny", "--data-steps", "1200",
             "--drop-rates", "0", "--max-steps", "10", "--episodes", "1", "--no-progress", "--fills", "predicted",
             "--predictor-steps", "20", "--jobs", "1", "--predictor"]
@@ -165,3 +177,5 @@ def test_quickstart_on_predicted_fills_one_after_the_other(tmp_path, capsys):
     assert "once the dynamics model is saved" in out
     header = next(line for line in out.splitlines() if line.strip().startswith("drop"))
     assert "DeFog, predicted fills" in header and "DT + predictor" in header
+    assert drawn == [["DT", "DT + predictor", "DeFog, predicted fills", "DeFog, predicted fills (no finetune)"]]
+    assert (tmp_path / "qs" / "eval" / "drop_curve.png").stat().st_size > 1000

@@ -152,7 +152,7 @@ def _stages(args, base, out: Path, rates, progress: bool, t0: float) -> int:
         stages = METHODS.get(method).stages(cfg)
         todo.append((name, _train_one, (cfg, run_dir, resume), after if any(t[0] == after for t in todo) else None))
         print(f"[2/3] training {name} ({' + '.join(f'{s.steps(cfg)} {s.name}' for s in stages)} steps"
-              + (", dropped frames predicted" if name == "defog_predicted" else "") + ")"
+              + (", dropped frames predicted" if cfg.predictor else "") + ")"
               + (" (resuming)" if resume else "") + (" once the dynamics model is saved" if todo[-1][3] else ""))
     stopped_here = False
     if len(todo) > 1 and args.jobs > 1:
@@ -185,16 +185,16 @@ def _stages(args, base, out: Path, rates, progress: bool, t0: float) -> int:
             calls.append(([f"DeFog + predictor={defog / 'final.pt'}", f"DT + predictor={runs['dt'] / 'final.pt'}"],
                           predictor, True))
     sweeps = []
-    for specs, fill, zero_span in calls:
-        more, png = evaluate_checkpoints(
+    for specs, fill, zero_span in calls:  # one plot of every agent, drawn once below
+        more, _ = evaluate_checkpoints(
             specs, drop_rates=rates, episodes=base.eval_episodes, max_steps=args.max_steps, seed=args.seed,
             target_return=None, out=out / "eval", progress=progress, predictor=fill, zero_span=zero_span,
+            plot=False,
         )
         sweeps += more
-    if len(calls) > 1:  # one plot of every agent
-        from .eval.plot import plot_drop_curves
+    from .eval.plot import plot_drop_curves
 
-        png = plot_drop_curves([r for sw in sweeps for r in sw.summary()], out / "eval" / "drop_curve.png")
+    png = plot_drop_curves([r for sw in sweeps for r in sw.summary()], out / "eval" / "drop_curve.png")
     print("return (normalised score) per test drop rate:")
     print(format_matrix(sweeps))
     print(f"plot: {png}\ntotal {time.perf_counter() - t0:.0f} s")

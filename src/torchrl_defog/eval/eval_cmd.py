@@ -169,7 +169,10 @@ def reference_scores(agent, env: str, *, download: bool = False):
 
 def evaluate_checkpoints(specs, *, drop_rates, episodes, max_steps, seed, target_return, out, progress=True,
                          markov=None, env=None, workers=None, device="cpu", download=False, random_rates=(),
-                         exploration_type="deterministic", predictor=None, zero_span=False):
+                         exploration_type="deterministic", predictor=None, zero_span=False, plot=True):
+    """Sweep each checkpoint over the drop conditions; write its json / csv under ``out`` and, with
+    ``plot`` (the default), ``out/drop_curve.png`` of them all. Returns ``(sweeps, png)``, ``png``
+    ``None`` without ``plot`` (a caller that draws one figure of several calls)."""
     from ..agents import load_agent
     from .plot import plot_drop_curves
     from .sweep import evaluate_drop_rates
@@ -212,9 +215,10 @@ def evaluate_checkpoints(specs, *, drop_rates, episodes, max_steps, seed, target
         sweep.to_json(out / f"{stem}.json")
         sweep.to_csv(out / f"{stem}.csv")
         sweeps.append(sweep)
+    if not plot:
+        return sweeps, None
     rows = [r for s in sweeps for r in s.summary()]
-    png = plot_drop_curves(rows, out / "drop_curve.png")
-    return sweeps, png
+    return sweeps, plot_drop_curves(rows, out / "drop_curve.png")
 
 
 def run(args: argparse.Namespace) -> int:
