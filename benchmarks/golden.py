@@ -7,8 +7,9 @@ check them after, on the same machine (the same CPU and torch: other kernels rou
     python benchmarks/golden.py --check benchmarks/golden.json      # after: exit 1 on any difference
 
 Runs (all tiny, seeds fixed, about a minute on 2 cores): ``defog`` with its freeze-trunk stage,
-``dt``, ``td3bc``, ``td3bc_masked``, ``defog`` + an online stage, an Atari (Breakout) DeFog run
-and a two-process DDP run (gloo, ``torchrun``). For every ``*.pt`` a run writes, every tensor of
+``dt``, ``td3bc``, ``td3bc_masked``, ``defog`` + an online stage, ``defog`` on predicted fills (a
+tiny dynamics model, trained first, fills the dropped frames), an Atari (Breakout) DeFog run and a
+two-process DDP run (gloo, ``torchrun``). For every ``*.pt`` a run writes, every tensor of
 the checkpoint (policy, optimiser, sampler, hooks) is hashed (sha256 of dtype, shape and bytes);
 ``step``, ``stage`` and ``config`` are compared as values.
 """
@@ -30,7 +31,7 @@ ONLINE = dict(online_steps=4, online_updates_per_rollout=2, eval_max_steps=30, o
               online_frames_per_batch=10)
 
 
-def _runs(mujoco_root: str, atari_root: str) -> dict:
+def _runs(mujoco_root: str, atari_root: str, predictor: str) -> dict:
     from torchrl_defog.configs import get_preset
 
     def tiny(**kw):
@@ -44,6 +45,9 @@ def _runs(mujoco_root: str, atari_root: str) -> dict:
         "td3bc_masked": tiny(method="td3bc_masked", steps=8, td3bc_batch_size=32, td3bc_hidden=32),
         "defog_online": tiny(**ONLINE),
         "dt_online": tiny(method="dt", **ONLINE),
+        # long spans (finetune at 0.9) and many mask draws: the fills are read under many masks
+        "defog_predicted": tiny(predictor=predictor, steps=30, finetune_steps=20, update_interval=3,
+                                finetune_drop_rate=0.9),
         "atari_defog": get_preset(
             "breakout-expert-small", dataset_root=atari_root, hidden=16, n_layer=1, n_head=1, context_len=4,
             batch_size=2, steps=3, finetune_steps=2, warmup_steps=1, update_interval=2, logger="none",
@@ -81,6 +85,24 @@ def _fingerprint(run_dir: Path) -> dict:
     return files
 
 
+def _train_predictor(root: Path, path: Path) -> Path:
+    from torchrl_defog.data import load_dataset
+    from torchrl_defog.datasets import dataset_id_for
+    from torchrl_defog.trainers.dynamics import DynamicsConfig, train_dynamics
+
+    data = load_dataset(dataset_id_for("hopper", "medium"), root=root)
+    model, report = train_dynamics(data, DynamicsConfig(hidden=16, depth=2, ensemble_size=2, steps=40, batch_size=64,
+                                                        horizon=5), progress=False)
+    model.save(path, report=report)
+    return path
+
+
+def _hash_dynamics(path: Path) -> dict:
+    out: dict = {}
+    _hash_tree(torch.load(path, weights_only=True, map_location="cpu").get("state_dict", {}), "", out)
+    return out
+
+
 def run_all(work: Path) -> dict:
     from torchrl_defog.datasets import generate_dataset
     from torchrl_defog.datasets.atari import collect_atari_dataset
@@ -89,8 +111,9 @@ def run_all(work: Path) -> dict:
     mujoco_root, atari_root = work / "minari", work / "atari"
     generate_dataset("hopper", "medium", steps=1500, out=mujoco_root)
     collect_atari_dataset("breakout", "expert", episodes=2, max_episode_steps=120, out=atari_root, seed=3)
-    result = {}
-    for name, cfg in _runs(str(mujoco_root), str(atari_root)).items():
+    predictor = _train_predictor(mujoco_root, work / "dynamics.pt")
+    result = {"dynamics": {"dynamics.pt": _hash_dynamics(predictor)}}
+    for name, cfg in _runs(str(mujoco_root), str(atari_root), str(predictor)).items():
         print(f"[golden] {name}", flush=True)
         train_run(cfg, work / name, progress=False)
         result[name] = _fingerprint(work / name)

@@ -46,9 +46,27 @@ def test_dt_baseline_has_no_drop_span_input(tiny_dataset_root, tmp_path):
 RANDOM_RATES = dict(drop_rate_range=(0.0, 1.0), finetune_drop_rate_range=(0.5, 1.0), drop_rate_window=4)
 
 
-@pytest.mark.parametrize("extra", [{}, RANDOM_RATES], ids=["constant", "random_rate"])
+def _predictor(root, path):
+    """A small dynamics model of the tiny dataset (random weights, the data's normalisation)."""
+    from torchrl_defog.data import load_dataset
+    from torchrl_defog.modules import DynamicsModel
+
+    data = load_dataset("defog/hopper/medium-v0", root=str(root))
+    torch.manual_seed(0)
+    model = DynamicsModel(data["observation"].shape[-1], data["action"].shape[-1], hidden=8, depth=1,
+                          ensemble_size=2)
+    model.set_normalisation(data["observation"], data["next", "observation"])
+    model.save(path)
+    return str(path)
+
+
+@pytest.mark.parametrize("extra", [{}, RANDOM_RATES, "predicted"], ids=["constant", "random_rate", "predicted_fills"])
 @pytest.mark.parametrize("stop_at", [12, 25])  # in the main stage / in the finetune stage
 def test_resume_equals_uninterrupted(tiny_dataset_root, tmp_path, monkeypatch, stop_at, extra):
+    """Bit for bit, also when stopped between two mask re-draws (every 5 steps): the predicted
+    fills of the mask under way are computed again on resume, the same frames as before."""
+    if extra == "predicted":
+        extra = dict(predictor=_predictor(tiny_dataset_root, tmp_path / "dynamics.pt"))
     ref = train_run(_cfg(tiny_dataset_root, **extra), tmp_path / "ref", progress=False)
 
     real_step = OfflineTrainer.next_batch
