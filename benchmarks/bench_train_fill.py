@@ -40,8 +40,7 @@ def _seconds_per_draw(data, model, mode: str, rate: float, draws: int, seed: int
     kw = {} if mode == "held" else dict(placeholder="predicted", predictor=model)
     rb = make_defog_buffer(data, context_len=CONTEXT, batch_size=batch, drop_rate=rate, update_interval=INTERVAL,
                            seed=seed, **kw)
-    rb.sample()  # the first mask draw and the buffer's set-up, not timed
-    for _ in range(INTERVAL - 1):
+    for _ in range(INTERVAL):  # the first mask draw and the buffer's set-up, not timed
         rb.sample()
     t0 = time.perf_counter()
     for _ in range(draws * INTERVAL):

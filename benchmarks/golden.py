@@ -98,8 +98,9 @@ def _train_predictor(root: Path, path: Path) -> Path:
 
 
 def _hash_dynamics(path: Path) -> dict:
+    """The model's tensors (its report holds CPU seconds, which vary)."""
     out: dict = {}
-    _hash_tree(torch.load(path, weights_only=True, map_location="cpu").get("state_dict", {}), "", out)
+    _hash_tree(torch.load(path, weights_only=True, map_location="cpu")["state_dict"], "", out)
     return out
 
 

@@ -190,7 +190,7 @@ def test_quickstart_sigterm_before_defog_on_predicted_fills_started_then_the_rer
     checkpoints = [out / "dt" / "checkpoint.pt", out / "dynamics" / "dynamics_checkpoint.pt"]
     deadline = time.monotonic() + 180
     while not all(c.exists() for c in checkpoints) and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.05)  # both under way (the model saves every 2000 steps)
+        time.sleep(0.05)  # both under way (the model saves every 500 steps)
     assert proc.poll() is None and not (out / "dynamics" / "dynamics.pt").exists()
     proc.send_signal(signal.SIGTERM)
     stdout, err = proc.communicate(timeout=180)

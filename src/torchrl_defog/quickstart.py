@@ -31,6 +31,9 @@ from pathlib import Path
 
 #: the predictor's Adam steps in the quickstart (the `defog dynamics` default is 20000)
 PREDICTOR_STEPS = 10000
+#: how often it saves its checkpoint (a kill loses at most this many steps, about 3 s on 2 cores;
+#: a save is a few milliseconds)
+PREDICTOR_SAVE_EVERY = 500
 
 #: ``--fills``: what DeFog's dropped training frames hold
 FILLS = ("held", "predicted")
@@ -235,7 +238,8 @@ def _train_predictor(base, out_dir: Path, seed: int, steps: int, progress: bool 
     # one network, not the default five: the main job stays within its few minutes (five networks
     # predict better, BENCHMARKS.md / RESULTS.md, for about five times the CPU)
     model, report = train_dynamics(data, DynamicsConfig(steps=steps, ensemble_size=1, seed=seed), progress=progress,
-                                   checkpoint=out_dir / "dynamics_checkpoint.pt")
+                                   checkpoint=out_dir / "dynamics_checkpoint.pt",
+                                   save_every=PREDICTOR_SAVE_EVERY)
     model.save(out_dir / "dynamics.pt", report=report)
     atomic_write_text(out_dir / "dynamics.json", json.dumps(report, indent=1))
     return {"final": str(out_dir / "dynamics.pt"), "seconds": time.perf_counter() - t0}
@@ -265,22 +269,22 @@ def _train_side_by_side(todo: list, jobs: int) -> tuple:
             while pending:
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for future in done:
-                    method = futures[future]
-                    results[method] = res = future.result()
+                    name = futures[future]
+                    results[name] = res = future.result()
                     if res.get("interrupted"):
                         continue
-                    print(f"      {method} trained in {res['seconds']:.0f} s: {res['final']}", flush=True)
-                    for task in [t for t in waiting if t[3] == method]:
+                    print(f"      {name} trained in {res['seconds']:.0f} s: {res['final']}", flush=True)
+                    for task in [t for t in waiting if t[3] == name]:
                         waiting.remove(task)
                         started = pool.submit(run_task, task[1], *task[2])
                         futures[started] = task[0]
                         pending.add(started)
         except KeyboardInterrupt:
             stop_workers(pool)  # forward the stop, wait for the workers' checkpoints
-            for future, method in futures.items():
-                if method not in results and future.done() and not future.cancelled():
+            for future, name in futures.items():
+                if name not in results and future.done() and not future.cancelled():
                     try:
-                        results[method] = future.result()
+                        results[name] = future.result()
                     except BaseException:  # noqa: BLE001 - stopped before it saved anything
                         pass
             return results, True
